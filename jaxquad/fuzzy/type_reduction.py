@@ -1,0 +1,150 @@
+"""Center-of-sets type reduction of an interval type-2 rule base (Eqs. 3-4).
+
+For consequents ``theta_l, theta_r`` (M,) and firing intervals ``[w_lower, w_upper]`` (M,)::
+
+    y_l = min_{w in [w_lower, w_upper]} sum(theta_l w) / sum(w) = theta_l . xi_l
+    y_r = max_{w in [w_lower, w_upper]} sum(theta_r w) / sum(w) = theta_r . xi_r
+
+Methods (a static ``method`` argument, like MATLAB's ``TypeReductionMethod``):
+
+``"exact"`` (default)
+    Karnik-Mendel's fixed point without iteration or sorting. The optimum of ``y_l`` gives the
+    upper weight to every rule whose consequent is ``<= y_l`` and the lower weight to the rest,
+    so it is one of M+1 threshold candidates: "upper where ``theta_i <= theta_j``" for each j,
+    plus "all lower". All candidates are built at once from an (M+1, M) comparison mask and
+    the smallest ratio wins (largest for ``y_r``). O(M^2) elementwise work, no ``argsort``:
+    fast under ``vmap`` on XLA:CPU for the 3-9 rules the controller uses.
+``"exact_sort"``
+    The same fixed point from ``argsort`` and cumulative sums over the M+1 switch points.
+``"nie_tan"``
+    Nie-Tan closed form: ``xi_l = xi_r = (w_lower + w_upper) / sum(w_lower + w_upper)``.
+``"km"``
+    Iterative Karnik-Mendel (reference implementation for tests; slow, not for rollouts).
+
+Conventions: ties need no care (a rule whose consequent equals ``y_l`` may take any weight);
+zero lower strengths are fine; if every *upper* strength is zero the rule base does not fire
+and the result is ``y_l = y_r = 0`` with ``xi_l = xi_r = 0`` (finite values and gradients).
+The exact methods are differentiable almost everywhere: ``d y_l / d theta_l = xi_l`` and the
+weights' gradients flow through the selected candidate.
+
+Leading axes broadcast (``jnp.vectorize``); the rule axis is the last one.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+__all__ = ["type_reduce", "type_reduce_basis", "weighted_average_basis", "METHODS"]
+
+METHODS = ("exact", "exact_sort", "nie_tan", "km")
+
+
+def _safe_ratio(W: Array, theta: Array) -> tuple[Array, Array, Array]:
+    """Candidate values ``W @ theta / sum(W)``, the mask of valid ones, and safe denominators."""
+    den = jnp.sum(W, axis=-1)
+    ok = den > 0
+    safe = jnp.where(ok, den, 1.0)
+    return (W @ theta) / safe, ok, safe
+
+
+def _select(W: Array, theta: Array, maximize: bool) -> Array:
+    """Basis vector of the best candidate row of W (M+1, M): ``W[j*] / sum(W[j*])``."""
+    val, ok, safe = _safe_ratio(W, theta)
+    big = jnp.asarray(jnp.inf, val.dtype)
+    score = jnp.where(ok, -val if maximize else val, big)
+    onehot = jax.nn.one_hot(jnp.argmin(score), W.shape[0], dtype=W.dtype)
+    return onehot @ (W / safe[:, None])
+
+
+def _exact_pairwise(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
+    """Threshold candidates: weight ``w_a`` where ``theta_i <= theta_j``, ``w_b`` elsewhere."""
+    mask = theta[None, :] <= theta[:, None]  # [j, i]
+    W = jnp.concatenate([w_b[None, :], jnp.where(mask, w_a, w_b)], axis=0)
+    return _select(W, theta, maximize)
+
+
+def _exact_sorted(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
+    """Switch-point candidates over the sorted consequents (first k rules take ``w_a``)."""
+    m = theta.shape[-1]
+    order = jnp.argsort(theta)
+    a, b = w_a[order], w_b[order]
+    k = jnp.arange(m + 1)[:, None]
+    W = jnp.where(jnp.arange(m)[None, :] < k, a, b)  # (M+1, M) in sorted order
+    xi_sorted = _select(W, theta[order], maximize)
+    return jnp.zeros_like(xi_sorted).at[order].set(xi_sorted)
+
+
+def _km(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
+    """Iterative Karnik-Mendel: switch at the current estimate until it stops moving."""
+    m = theta.shape[-1]
+    w = 0.5 * (w_a + w_b)
+    den = jnp.sum(w)
+    y0 = jnp.where(den > 0, jnp.sum(theta * w) / jnp.where(den > 0, den, 1.0), 0.0)
+
+    tol = 16 * jnp.finfo(theta.dtype).eps * (1 + jnp.max(jnp.abs(theta)))
+
+    def weights(y):  # rules tied with y (to rounding) take the upper strength on both sides
+        return jnp.where((theta < y - tol) if maximize else (theta <= y + tol), w_a, w_b)
+
+    def body(_, y):
+        W = weights(y)
+        d = jnp.sum(W)
+        return jnp.where(d > 0, jnp.sum(theta * W) / jnp.where(d > 0, d, 1.0), y)
+
+    y = jax.lax.fori_loop(0, m + 2, body, y0)
+    W = weights(y)
+    d = jnp.sum(W)
+    return jnp.where(d > 0, W / jnp.where(d > 0, d, 1.0), jnp.zeros_like(W))
+
+
+def _nie_tan(w_lower: Array, w_upper: Array) -> Array:
+    w = w_lower + w_upper
+    d = jnp.sum(w)
+    return jnp.where(d > 0, w / jnp.where(d > 0, d, 1.0), jnp.zeros_like(w))
+
+
+_EXACT = {"exact": _exact_pairwise, "exact_sort": _exact_sorted, "km": _km}
+
+
+@functools.partial(jnp.vectorize, signature="(m),(m),(m),(m)->(m),(m)", excluded={4})
+def _basis(theta_l, theta_r, w_lower, w_upper, method):
+    if method == "nie_tan":
+        xi = _nie_tan(w_lower, w_upper)
+        return xi, xi
+    solve = _EXACT[method]
+    xi_l = solve(theta_l, w_upper, w_lower, False)
+    xi_r = solve(theta_r, w_lower, w_upper, True)
+    return xi_l, xi_r
+
+
+def type_reduce_basis(
+    theta_l: Array, theta_r: Array, w_lower: Array, w_upper: Array, method: str = "exact"
+) -> tuple[Array, Array]:
+    """Fuzzy basis vectors ``(xi_l, xi_r)`` of Eq. 4 (and Eq. 11): ``y_l = theta_l . xi_l``.
+
+    Args: consequents and firing intervals, each (..., M). ``method`` is static.
+    Returns: ``xi_l, xi_r`` of shape (..., M); each sums to 1 (or is 0 if nothing fires).
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    return _basis(theta_l, theta_r, w_lower, w_upper, method)
+
+
+def type_reduce(
+    theta_l: Array, theta_r: Array, w_lower: Array, w_upper: Array, method: str = "exact"
+) -> tuple[Array, Array]:
+    """Eqs. 3-4: the interval ``(y_l, y_r)`` of the type-reduced set; crisp ``y = (y_l+y_r)/2``.
+
+    Shapes (..., M) -> (...,), (...,). See the module docstring for methods and conventions.
+    """
+    xi_l, xi_r = type_reduce_basis(theta_l, theta_r, w_lower, w_upper, method)
+    return jnp.sum(theta_l * xi_l, -1), jnp.sum(theta_r * xi_r, -1)
+
+
+def weighted_average_basis(w: Array) -> Array:
+    """Type-1 fuzzy basis ``w / sum(w)`` (0 if nothing fires); the zero-FOU limit of Eq. 4."""
+    return _nie_tan(w, w)

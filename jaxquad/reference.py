@@ -1,0 +1,83 @@
+"""Reference trajectory of Section 5 and the attitude inversion of Eq. 10."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+__all__ = [
+    "HelixReference",
+    "default_reference",
+    "reference",
+    "desired_attitude",
+    "safe_arcsin",
+    "INITIAL_X",
+    "initial_state",
+]
+
+#: X(0) of Section 5 in the Eq. 8 order [z, phi, theta, psi, x, y]; the rates start at zero.
+INITIAL_X = (0.4, 0.0, 0.0, 0.2, 1.8, 0.2)
+
+
+class HelixReference(NamedTuple):
+    """``z_d = z0 + climb t``, ``psi_d = psi``, ``x_d = r cos(w t)``, ``y_d = r sin(w t)``."""
+
+    z0: Array
+    climb: Array
+    radius: Array
+    omega: Array
+    psi: Array
+
+
+def default_reference(dtype=jnp.float32) -> HelixReference:
+    """Section 5: z_d = 0.5 + t/7, psi_d = 0, x_d = 2 cos(pi t/20), y_d = 2 sin(pi t/20)."""
+    a = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    return HelixReference(z0=a(0.5), climb=a(1 / 7), radius=a(2.0), omega=a(jnp.pi / 20), psi=a(0.0))
+
+
+def initial_state(dtype=jnp.float32) -> Array:
+    """The Section 5 initial state (12,): X(0) = [0.4, 0, 0, 0.2, 1.8, 0.2], zero rates."""
+    return jnp.concatenate([jnp.asarray(INITIAL_X, dtype), jnp.zeros(6, dtype)])
+
+
+def reference(ref: HelixReference, t: Array) -> tuple[Array, Array, Array]:
+    """Desired X_d, X_d', X_d'' (each (6,), Eq. 8 order) at time t, analytic derivatives.
+
+    The phi and theta entries are zero: they are produced by Eq. 10 inside the controller.
+    """
+    t = jnp.asarray(t, ref.radius.dtype)
+    c, s = jnp.cos(ref.omega * t), jnp.sin(ref.omega * t)
+    r, w = ref.radius, ref.omega
+    zero = jnp.zeros_like(t)
+    pos = jnp.stack([ref.z0 + ref.climb * t, zero, zero, ref.psi + zero, r * c, r * s])
+    vel = jnp.stack([ref.climb + zero, zero, zero, zero, -r * w * s, r * w * c])
+    acc = jnp.stack([zero, zero, zero, zero, -r * w**2 * c, -r * w**2 * s])
+    return pos, vel, acc
+
+
+def safe_arcsin(a: Array) -> tuple[Array, Array]:
+    """``arcsin(clip(a, -1, 1))`` with finite gradients everywhere, and the saturation flag.
+
+    Outside ``|a| < 1 - 1e-6`` the value is ``sign(a) * arcsin(1 - 1e-6)`` with zero gradient
+    (double-``where``), so neither values nor gradients become NaN at or beyond ``|a| = 1``.
+    """
+    lim = jnp.asarray(1 - 1e-6, a.dtype)
+    saturated = jnp.abs(a) >= 1
+    inside = jnp.abs(a) < lim
+    a_safe = jnp.where(inside, a, 0.0)
+    return jnp.where(inside, jnp.arcsin(a_safe), jnp.sign(a) * jnp.arcsin(lim)), saturated
+
+
+def desired_attitude(u5: Array, u6: Array, psi: Array) -> tuple[Array, Array, Array]:
+    """Eq. 10: desired roll and pitch from the virtual controls u5, u6 and the yaw psi.
+
+    ``phi_d = arcsin(u5 sin psi - u6 cos psi)``,
+    ``theta_d = arcsin((u5 cos psi + u6 sin psi) / cos phi_d)``; each arcsin argument is
+    clipped to [-1, 1]. Returns ``(phi_d, theta_d, saturated)`` where ``saturated`` is true if
+    either argument left [-1, 1].
+    """
+    phi_d, sat_phi = safe_arcsin(u5 * jnp.sin(psi) - u6 * jnp.cos(psi))
+    theta_d, sat_theta = safe_arcsin((u5 * jnp.cos(psi) + u6 * jnp.sin(psi)) / jnp.cos(phi_d))
+    return phi_d, theta_d, sat_phi | sat_theta

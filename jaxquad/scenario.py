@@ -1,0 +1,54 @@
+"""The closed-loop scenario as one pytree: plant, variations, disturbances, reference, X(0)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from jaxquad.disturbance import (
+    Disturbance,
+    Variation,
+    default_disturbance,
+    default_variation,
+    disturbances,
+    true_params,
+)
+from jaxquad.plant import PlantParams, state_derivative
+from jaxquad.reference import HelixReference, default_reference, initial_state
+
+__all__ = ["Scenario", "paper_scenario", "plant_rhs", "cast"]
+
+
+class Scenario(NamedTuple):
+    """Everything the plant side of a rollout needs; every leaf is a traced array."""
+
+    plant: PlantParams  # nominal Table 1 values
+    variation: Variation  # time-varying mass / inertia
+    disturbance: Disturbance  # d1..d6
+    reference: HelixReference
+    x0: Array  # (12,) initial state
+
+
+def cast(tree, dtype):
+    """Cast every floating leaf of a pytree to ``dtype``."""
+    return jax.tree.map(lambda a: jnp.asarray(a, dtype), tree)
+
+
+def paper_scenario(dtype=jnp.float32) -> Scenario:
+    """Section 5 of the paper, with the README's default D(t)."""
+    return Scenario(
+        plant=cast(PlantParams(), dtype),
+        variation=default_variation(dtype),
+        disturbance=default_disturbance(dtype),
+        reference=default_reference(dtype),
+        x0=initial_state(dtype),
+    )
+
+
+def plant_rhs(sc: Scenario, t: Array, state: Array, u: Array) -> Array:
+    """True closed-form dynamics at time t (Eq. 6 with p(t) and d(t, state)); (12,)."""
+    p = true_params(sc.plant, sc.variation, t)
+    return state_derivative(p, state, u, disturbances(sc.disturbance, t, state))
