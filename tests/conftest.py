@@ -1,13 +1,9 @@
 """Numerics for the suite: x64 is enabled so reference tests can ask for float64 explicitly;
 code under test is always called with explicit dtypes. Tolerances per dtype live in TOL."""
 
-import os
-
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import pytest  # noqa: E402
+import jax
+import jax.numpy as jnp
+import pytest
 
 jax.config.update("jax_enable_x64", True)
 
