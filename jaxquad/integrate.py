@@ -28,8 +28,14 @@ def plant_step(sc: Scenario, t: Array, state: Array, u: Array, dt: Array) -> Arr
 
 
 def open_loop(sc: Scenario, inputs: Array, dt: float, t0: float = 0.0) -> Array:
-    """Roll the plant forward under a (T, 4) input sequence; returns states (T + 1, 12)."""
+    """Roll the plant forward under a (T, 4) input sequence; returns states (T + 1, 12).
+
+    The scenario's dtype (``sc.x0.dtype``) governs: inputs, dt and t0 are cast to it, so a
+    float64 input sequence cannot promote the ``lax.scan`` carry of a float32 scenario.
+    """
     dt = jnp.asarray(dt, sc.x0.dtype)
+    t0 = jnp.asarray(t0, sc.x0.dtype)
+    inputs = jnp.asarray(inputs, sc.x0.dtype)
 
     def body(state, ku):
         k, u = ku

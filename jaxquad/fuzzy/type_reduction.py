@@ -12,10 +12,14 @@ Methods (a static ``method`` argument, like MATLAB's ``TypeReductionMethod``):
     upper weight to every rule whose consequent is ``<= y_l`` and the lower weight to the rest,
     so it is one of M+1 threshold candidates: "upper where ``theta_i <= theta_j``" for each j,
     plus "all lower". All candidates are built at once from an (M+1, M) comparison mask and
-    the smallest ratio wins (largest for ``y_r``). O(M^2) elementwise work, no ``argsort``:
-    fast under ``vmap`` on XLA:CPU for the 3-9 rules the controller uses.
+    the smallest ratio wins (largest for ``y_r``); the winning row is gathered, ``W[j*]``.
+    O(M^2) elementwise work, no ``argsort``: fast under ``vmap`` on XLA:CPU for the 3-9 rules
+    the controller uses (see ``jaxquad.bench_fuzzy``).
+``"exact_onehot"``
+    The same candidates, the winner picked by a one-hot matmul instead of a gather (the
+    previous default; about 1.3x slower at M=9 on XLA:CPU, kept as a cross-check).
 ``"exact_sort"``
-    The same fixed point from ``argsort`` and cumulative sums over the M+1 switch points.
+    The same fixed point from ``argsort`` over the M+1 switch points.
 ``"nie_tan"``
     Nie-Tan closed form: ``xi_l = xi_r = (w_lower + w_upper) / sum(w_lower + w_upper)``.
 ``"km"``
@@ -24,6 +28,10 @@ Methods (a static ``method`` argument, like MATLAB's ``TypeReductionMethod``):
 Conventions: ties need no care (a rule whose consequent equals ``y_l`` may take any weight);
 zero lower strengths are fine; if every *upper* strength is zero the rule base does not fire
 and the result is ``y_l = y_r = 0`` with ``xi_l = xi_r = 0`` (finite values and gradients).
+XLA:CPU flushes subnormals to zero, so strengths below the smallest normal number (about
+1e-38 in float32) count as zero. The strengths are divided by their largest value (a
+``stop_gradient`` constant; the result is scale invariant) before the candidates are
+compared, so tiny but normal strengths do not underflow in ``theta * w``.
 The exact methods are differentiable almost everywhere: ``d y_l / d theta_l = xi_l`` and the
 weights' gradients flow through the selected candidate.
 
@@ -40,7 +48,7 @@ from jax import Array
 
 __all__ = ["type_reduce", "type_reduce_basis", "weighted_average_basis", "METHODS"]
 
-METHODS = ("exact", "exact_sort", "nie_tan", "km")
+METHODS = ("exact", "exact_onehot", "exact_sort", "nie_tan", "km")
 
 
 def _safe_ratio(W: Array, theta: Array) -> tuple[Array, Array, Array]:
@@ -51,20 +59,41 @@ def _safe_ratio(W: Array, theta: Array) -> tuple[Array, Array, Array]:
     return (W @ theta) / safe, ok, safe
 
 
-def _select(W: Array, theta: Array, maximize: bool) -> Array:
-    """Basis vector of the best candidate row of W (M+1, M): ``W[j*] / sum(W[j*])``."""
+def _best(W: Array, theta: Array, maximize: bool) -> tuple[Array, Array]:
+    """Index of the best valid candidate row of W (M+1, M), and the safe denominators."""
     val, ok, safe = _safe_ratio(W, theta)
     big = jnp.asarray(jnp.inf, val.dtype)
     score = jnp.where(ok, -val if maximize else val, big)
-    onehot = jax.nn.one_hot(jnp.argmin(score), W.shape[0], dtype=W.dtype)
+    return jnp.argmin(score), safe
+
+
+def _select(W: Array, theta: Array, maximize: bool) -> Array:
+    """Basis vector of the best candidate row of W (M+1, M): ``W[j*] / sum(W[j*])``."""
+    j, safe = _best(W, theta, maximize)
+    return W[j] / safe[j]
+
+
+def _select_onehot(W: Array, theta: Array, maximize: bool) -> Array:
+    """As ``_select``, picking the row by a one-hot matmul (the former default)."""
+    j, safe = _best(W, theta, maximize)
+    onehot = jax.nn.one_hot(j, W.shape[0], dtype=W.dtype)
     return onehot @ (W / safe[:, None])
+
+
+def _threshold_candidates(theta: Array, w_a: Array, w_b: Array) -> Array:
+    """(M+1, M): all ``w_b``, then row j takes ``w_a`` where ``theta_i <= theta_j``."""
+    mask = theta[None, :] <= theta[:, None]  # [j, i]
+    return jnp.concatenate([w_b[None, :], jnp.where(mask, w_a, w_b)], axis=0)
 
 
 def _exact_pairwise(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
     """Threshold candidates: weight ``w_a`` where ``theta_i <= theta_j``, ``w_b`` elsewhere."""
-    mask = theta[None, :] <= theta[:, None]  # [j, i]
-    W = jnp.concatenate([w_b[None, :], jnp.where(mask, w_a, w_b)], axis=0)
-    return _select(W, theta, maximize)
+    return _select(_threshold_candidates(theta, w_a, w_b), theta, maximize)
+
+
+def _exact_onehot(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
+    """``_exact_pairwise`` with the one-hot-matmul selection."""
+    return _select_onehot(_threshold_candidates(theta, w_a, w_b), theta, maximize)
 
 
 def _exact_sorted(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
@@ -107,11 +136,28 @@ def _nie_tan(w_lower: Array, w_upper: Array) -> Array:
     return jnp.where(d > 0, w / jnp.where(d > 0, d, 1.0), jnp.zeros_like(w))
 
 
-_EXACT = {"exact": _exact_pairwise, "exact_sort": _exact_sorted, "km": _km}
+_EXACT = {
+    "exact": _exact_pairwise,
+    "exact_onehot": _exact_onehot,
+    "exact_sort": _exact_sorted,
+    "km": _km,
+}
+
+
+def _normalise(w_lower: Array, w_upper: Array) -> tuple[Array, Array]:
+    """Divide both strengths by their largest value (a constant for autodiff; 1 if all zero).
+
+    The basis vectors are invariant to this scale, so values and gradients are unchanged; it
+    keeps ``theta * w`` out of the subnormal range that XLA:CPU flushes to zero.
+    """
+    s = jax.lax.stop_gradient(jnp.maximum(jnp.max(w_lower), jnp.max(w_upper)))
+    s = jnp.where(s > 0, s, jnp.ones_like(s))
+    return w_lower / s, w_upper / s
 
 
 @functools.partial(jnp.vectorize, signature="(m),(m),(m),(m)->(m),(m)", excluded={4})
 def _basis(theta_l, theta_r, w_lower, w_upper, method):
+    w_lower, w_upper = _normalise(w_lower, w_upper)
     if method == "nie_tan":
         xi = _nie_tan(w_lower, w_upper)
         return xi, xi

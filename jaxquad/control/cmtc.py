@@ -1,0 +1,81 @@
+"""CMTC: the comparison controller of Eq. 38 (type-1 adaptive fuzzy + super-twisting).
+
+``V_i = g_i_hat^-1 (X_d_i'' - f_i_hat + lambda_i e_i' - v_ST_i)`` with type-1 adaptive fuzzy
+f_hat, g1_hat (same inputs and laws as PTCM, Eq. 20) and the super-twisting term
+
+* ``"standard"`` (default): ``v_ST = -alpha int_0^t sign(s) dt - beta |s|^0.5 sign(s)``;
+* ``"literal"``: as printed, ``-alpha int_0^{t^r} sign(s) dt - beta |s|^0.5`` (no sign on the
+  proportional term, integral frozen once t^r latches); it diverges.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+from jaxquad.control import core
+from jaxquad.control.command_filter import filter_init
+from jaxquad.control.params import CMTCGains, FuzzyDesign
+from jaxquad.control.ptcm import Controller
+from jaxquad.control.sliding import latch_tr, safe_sqrt_abs, sliding_surface
+
+__all__ = ["CMTCParams", "CMTCState", "cmtc"]
+
+ST_FORMS = ("standard", "literal")
+
+
+class CMTCParams(NamedTuple):
+    gains: CMTCGains
+    design: FuzzyDesign
+
+
+class CMTCState(NamedTuple):
+    adaptive: core.Adaptive
+    w: Array  # (6,) integral of sign(s)
+    tr: Array
+    latched: Array
+    s_prev: Array
+    cf: Array
+
+
+def cmtc(st_form: str = "standard", g_floor: float = 0.0) -> Controller:
+    """Build the CMTC ``init``/``step`` pair; ``st_form`` in ``("standard", "literal")``."""
+    if st_form not in ST_FORMS:
+        raise ValueError(f"st_form must be one of {ST_FORMS}, got {st_form!r}")
+
+    def init(params: CMTCParams, x0: Array) -> CMTCState:
+        z6 = jnp.zeros(6, x0.dtype)
+        return CMTCState(
+            core.init_adaptive(params.design), z6, z6, jnp.zeros(6, bool), z6, filter_init(x0)
+        )
+
+    def step(params: CMTCParams, st: CMTCState, X: Array, t: Array, ref, dt: Array):
+        g, d = params.gains, params.design
+        err = core.errors(ref, st.cf, X, t)
+        s = sliding_surface(err.e, err.e_dot, g.lam)
+        ad = st.adaptive
+        ap = core.approximate(d, ad, err.e_dot, X, False, "exact")
+        tr, latched = latch_tr(t, s, jnp.where(t > 0, st.s_prev, s), st.tr, st.latched, g.vartheta)
+        sgn = jnp.sign(s)
+        if st_form == "standard":
+            v_st = -g.alpha * st.w - g.beta * safe_sqrt_abs(s) * sgn
+            w = st.w + dt * sgn
+        else:
+            v_st = -g.alpha * st.w - g.beta * safe_sqrt_abs(s)
+            w = st.w + dt * jnp.where(latched, 0.0, sgn)
+        num = err.xdd_d + g.lam * err.e_dot - ap.f_hat - v_st
+        al = core.allocate(d, ad, ap, err, num, X, st.cf, dt, g_floor)
+        new = CMTCState(
+            adaptive=core.adapt(ad, g.gamma_f, g.gamma_g, s, ap, al.u, dt),
+            w=w,
+            tr=tr,
+            latched=latched,
+            s_prev=s,
+            cf=al.cf_next,
+        )
+        aux = dict(s=s, e=err.e, phi_d=al.phi_d, theta_d=al.theta_d, sat=al.saturated, u56=al.u[4:])
+        return al.u[:4], new, aux
+
+    return Controller(init, step, "cmtc")

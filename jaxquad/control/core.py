@@ -1,0 +1,160 @@
+"""The certainty-equivalence skeleton shared by PTCM (Eq. 31) and CMTC (Eq. 38).
+
+One control step, for plant state ``X`` (12,) at time ``t``:
+
+1. errors ``e = X_d - X`` (Eq. 14); phi_d, theta_d and their rates come from the command
+   filter state (:mod:`jaxquad.control.command_filter`);
+2. approximators f_hat (Eq. 11, IT2 or type-1), g1_hat (Eq. 11) and g2..g6 (Eq. 12);
+3. the controller's robust term U (u_sm_hat for PTCM, v_ST for CMTC) -> numerators
+   ``n_i = X_d_i'' - f_hat_i + lambda_i e_i' - U_i``;
+4. z loop ``u1 = n1 / g1_hat``; x/y loops ``u5 = n5 / (theta_g5 u1)``, ``u6`` likewise;
+   Eq. 10 -> phi_d, theta_d -> command filter acceleration (the attitude feedforward);
+   attitude loops ``u2..u4 = n / theta_g``;
+5. adaptation laws of Eq. 20, one explicit Euler step.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+from jaxquad.control.command_filter import filter_accel, filter_advance
+from jaxquad.control.params import FuzzyDesign
+from jaxquad.control.sliding import safe_divide
+from jaxquad.fuzzy import IT2Gaussian, gaussian, it2_gaussian, type_reduce_basis
+from jaxquad.fuzzy import weighted_average_basis as t1_basis
+from jaxquad.reference import HelixReference, desired_attitude, reference
+
+__all__ = ["Adaptive", "init_adaptive", "Errors", "errors", "Approx", "approximate", "allocate"]
+
+# inputs of the two-input f_hat of phi, theta, psi (Section 5): (e3', e4'), (e2', e4'), (e2', e3')
+_PAIR_A = jnp.array([2, 1, 1])
+_PAIR_B = jnp.array([3, 3, 2])
+_SINGLE = jnp.array([0, 4, 5])  # axes of the one-input f_hat: z, x, y
+_ATT = jnp.array([1, 2, 3])
+
+
+class Adaptive(NamedTuple):
+    """Adaptive parameters of Eqs. 11-12."""
+
+    theta_f1: Array  # (3, 3) f_hat of z, x, y
+    theta_f2: Array  # (3, 9) f_hat of phi, theta, psi
+    theta_g1: Array  # (9,) g1_hat
+    theta_g: Array  # (5,) g2..g6
+
+
+def init_adaptive(design: FuzzyDesign) -> Adaptive:
+    f0, g0 = design.theta_f0, design.theta_g0
+    return Adaptive(
+        theta_f1=jnp.broadcast_to(f0[_SINGLE][:, None], (3, 3)),
+        theta_f2=jnp.broadcast_to(f0[_ATT][:, None], (3, 9)),
+        theta_g1=jnp.broadcast_to(g0[0], (9,)),
+        theta_g=g0[1:],
+    )
+
+
+class Errors(NamedTuple):
+    e: Array  # (6,)
+    e_dot: Array  # (6,)
+    xdd_d: Array  # (6,) desired accelerations; phi/theta entries filled after Eq. 10
+    x_d: Array  # (6,) desired positions (phi/theta from the command filter)
+
+
+def errors(ref: HelixReference, cf: Array, X: Array, t: Array) -> Errors:
+    """Tracking errors against the reference; ``cf`` (2, 2) is the command filter state."""
+    pos, vel, acc = reference(ref, t)
+    pos = pos.at[1:3].set(cf[:, 0])
+    vel = vel.at[1:3].set(cf[:, 1])
+    return Errors(pos - X[:6], vel - X[6:], acc, pos)
+
+
+def _grades(x: Array, sets: IT2Gaussian, rng: Array, type2: bool):
+    x = jnp.clip(x, -rng, rng)[:, None]
+    if type2:
+        return it2_gaussian(x, sets)
+    mid = gaussian(x, 0.5 * (sets.mean_lo + sets.mean_hi), 0.5 * (sets.sigma_lo + sets.sigma_hi))
+    return mid, mid
+
+
+def _pairs(g: Array) -> Array:
+    return (g[_PAIR_A][:, :, None] * g[_PAIR_B][:, None, :]).reshape(3, 9)
+
+
+def fuzzy_basis(theta: Array, w_lo: Array, w_up: Array, type2: bool, method: str) -> Array:
+    """xi = (xi_l + xi_r) / 2 of Eq. 11 with theta_l = theta_r = theta (or type-1 w / sum w)."""
+    if not type2:
+        return t1_basis(w_lo)
+    xi_l, xi_r = type_reduce_basis(theta, theta, w_lo, w_up, method)
+    return 0.5 * (xi_l + xi_r)
+
+
+class Approx(NamedTuple):
+    f_hat: Array  # (6,)
+    g1_hat: Array
+    xi_f1: Array  # (3, 3)
+    xi_f2: Array  # (3, 9)
+    xi_g1: Array  # (9,)
+
+
+def approximate(
+    design: FuzzyDesign, ad: Adaptive, e_dot: Array, X: Array, type2: bool, method: str
+) -> Approx:
+    """f1..f6 hat and g1 hat (Eq. 11) from the error rates and the attitude."""
+    lo, up = _grades(e_dot, design.edot, design.edot_range, type2)
+    xi_f1 = fuzzy_basis(ad.theta_f1, lo[_SINGLE], up[_SINGLE], type2, method)
+    xi_f2 = fuzzy_basis(ad.theta_f2, _pairs(lo), _pairs(up), type2, method)
+    alo, aup = _grades(X[1:3], design.att, design.att_range, type2)
+    w_lo, w_up = jnp.outer(alo[0], alo[1]).reshape(9), jnp.outer(aup[0], aup[1]).reshape(9)
+    xi_g1 = fuzzy_basis(ad.theta_g1, w_lo, w_up, type2, method)
+    f1 = jnp.sum(xi_f1 * ad.theta_f1, -1)
+    f2 = jnp.sum(xi_f2 * ad.theta_f2, -1)
+    f_hat = jnp.stack([f1[0], f2[0], f2[1], f2[2], f1[1], f1[2]])
+    return Approx(f_hat, jnp.dot(xi_g1, ad.theta_g1), xi_f1, xi_f2, xi_g1)
+
+
+class Allocation(NamedTuple):
+    u: Array  # (6,) u1..u4 and the virtual u5, u6
+    phi_d: Array  # raw Eq. 10 outputs
+    theta_d: Array
+    saturated: Array
+    cf_next: Array  # (2, 2) command filter state at t + dt
+
+
+def allocate(
+    design: FuzzyDesign,
+    ad: Adaptive,
+    ap: Approx,
+    err: Errors,
+    num: Array,
+    X: Array,
+    cf: Array,
+    dt: Array,
+    g_floor: float,
+) -> Allocation:
+    """Steps 4 of the module docstring. ``num`` (6,) excludes the phi/theta feedforward."""
+    u1 = safe_divide(num[0], ap.g1_hat, g_floor)
+    g56 = ad.theta_g[3:] * u1
+    u56 = safe_divide(num[4:], g56, g_floor)
+    phi_d, theta_d, sat = desired_attitude(u56[0], u56[1], X[3])
+    cmd = jnp.stack([phi_d, theta_d])
+    acc = filter_accel(cf, cmd, design.filter_omega, design.filter_zeta)
+    num_att = num[1:4].at[0:2].add(acc)
+    u234 = safe_divide(num_att, ad.theta_g[:3], g_floor)
+    u = jnp.concatenate([u1[None], u234, u56])
+    cf_next = filter_advance(cf, acc, dt)
+    return Allocation(u, phi_d, theta_d, sat, cf_next)
+
+
+def adapt(ad: Adaptive, gamma_f: Array, gamma_g: Array, s: Array, ap: Approx, u: Array, dt):
+    """Eq. 20, explicit Euler: theta_f' = -gamma_f s xi_f; theta_g' = -gamma_g s u (xi | u1)."""
+    sf1 = (gamma_f * s)[_SINGLE][:, None]
+    sf2 = (gamma_f * s)[_ATT][:, None]
+    dg = -gamma_g[1:] * s[1:] * u[1:] * jnp.concatenate([jnp.ones(3, u.dtype), u[:1], u[:1]])
+    return Adaptive(
+        theta_f1=ad.theta_f1 - dt * sf1 * ap.xi_f1,
+        theta_f2=ad.theta_f2 - dt * sf2 * ap.xi_f2,
+        theta_g1=ad.theta_g1 - dt * gamma_g[0] * s[0] * u[0] * ap.xi_g1,
+        theta_g=ad.theta_g + dt * dg,
+    )

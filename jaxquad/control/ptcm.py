@@ -1,0 +1,97 @@
+"""PTCM: the proposed IT2 adaptive fuzzy reaching sliding-mode controller (Eqs. 11-32).
+
+``u_i = g_i_hat^-1 (X_d_i'' - f_i_hat + lambda_i e_i' - u_sm_hat_i)`` (Eq. 31) with
+``u_sm_hat = u_eta_hat + u_alpha_hat + u_mu_hat`` from three IT2 adaptive fuzzy systems on
+``s_i`` (Eq. 29) that share one firing interval per axis::
+
+    u_eta_hat   = xi_eta . theta_eta |h(s)|      theta_eta'   = -gamma_eta s |h(s)| xi_eta
+    u_alpha_hat = xi_alpha . theta_alpha t^r     theta_alpha' = -gamma_alpha s t^r xi_alpha
+    u_mu_hat    = xi_mu . theta_mu |s|           theta_mu'    = -gamma_mu s^2 sign(s) xi_mu
+
+(Eq. 32); f_hat, g_hat adapt by Eq. 20. Adaptive states advance by explicit Euler.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+from jaxquad.control import core
+from jaxquad.control.command_filter import filter_init
+from jaxquad.control.params import FuzzyDesign, PTCMGains
+from jaxquad.control.sliding import h_reach, latch_tr, sliding_surface
+from jaxquad.fuzzy import it2_gaussian
+
+__all__ = ["PTCMState", "PTCMParams", "ptcm"]
+
+
+class PTCMParams(NamedTuple):
+    gains: PTCMGains
+    design: FuzzyDesign
+
+
+class PTCMState(NamedTuple):
+    adaptive: core.Adaptive
+    theta_sm: Array  # (3, 6, 3): eta, alpha, mu consequents per axis
+    tr: Array  # (6,) t^r
+    latched: Array  # (6,) bool
+    s_prev: Array  # (6,)
+    cf: Array  # (2, 2) command filter
+
+
+class Controller(NamedTuple):
+    """A controller as a pair of pure functions (optax-style)."""
+
+    init: object
+    step: object
+    name: str
+
+
+def ptcm(method: str = "exact", g_floor: float = 0.0) -> Controller:
+    """Build the PTCM ``init``/``step`` pair. ``method``: type reduction (static);
+    ``g_floor``: optional guard on |g_hat| in the divisions (0 = the printed law)."""
+
+    def init(params: PTCMParams, x0: Array) -> PTCMState:
+        d = params.design
+        z6 = jnp.zeros(6, x0.dtype)
+        return PTCMState(
+            adaptive=core.init_adaptive(d),
+            theta_sm=jnp.broadcast_to(d.theta_sm0[:, None, None], (3, 6, 3)),
+            tr=z6,
+            latched=jnp.zeros(6, bool),
+            s_prev=z6,
+            cf=filter_init(x0),
+        )
+
+    def step(params: PTCMParams, st: PTCMState, X: Array, t: Array, ref, dt: Array):
+        g, d = params.gains, params.design
+        err = core.errors(ref, st.cf, X, t)
+        s = sliding_surface(err.e, err.e_dot, g.lam)
+        ad = st.adaptive
+        ap = core.approximate(d, ad, err.e_dot, X, True, method)
+        tr, latched = latch_tr(t, s, jnp.where(t > 0, st.s_prev, s), st.tr, st.latched, g.vartheta)
+        # IT2-AFRSMS (Eq. 29): one firing interval per axis, three consequent vectors
+        lo, up = it2_gaussian(jnp.clip(s, -d.s_range, d.s_range)[:, None], d.s)
+        xi = core.fuzzy_basis(st.theta_sm, lo, up, True, method)  # (3, 6, 3)
+        k = jnp.sum(xi * st.theta_sm, -1)  # (3, 6)
+        h_abs = jnp.abs(h_reach(s, g.N))
+        regress = jnp.stack([h_abs, tr, jnp.abs(s)])  # (3, 6)
+        u_sm = jnp.sum(k * regress, 0)
+        num = err.xdd_d + g.lam * err.e_dot - ap.f_hat - u_sm
+        al = core.allocate(d, ad, ap, err, num, X, st.cf, dt, g_floor)
+        gam = jnp.stack([g.gamma_eta, g.gamma_alpha, g.gamma_mu])
+        dtheta = -(gam * s * jnp.stack([h_abs, tr, s * jnp.sign(s)]))[:, :, None] * xi
+        new = PTCMState(
+            adaptive=core.adapt(ad, g.gamma_f, g.gamma_g, s, ap, al.u, dt),
+            theta_sm=st.theta_sm + dt * dtheta,
+            tr=tr,
+            latched=latched,
+            s_prev=s,
+            cf=al.cf_next,
+        )
+        aux = dict(s=s, e=err.e, phi_d=al.phi_d, theta_d=al.theta_d, sat=al.saturated, u56=al.u[4:])
+        return al.u[:4], new, aux
+
+    return Controller(init, step, "ptcm")

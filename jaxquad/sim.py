@@ -1,0 +1,114 @@
+"""One unbatched closed-loop rollout: controller + RK4 plant in a ``lax.scan`` of static length.
+
+The scan body is pure and branch-free on traced values (optionally wrapped in
+``jax.checkpoint``), so the whole rollout is differentiable with respect to every leaf of the
+controller parameters and the scenario. A run whose state leaves the envelope (non-finite
+values, ``|phi|`` or ``|theta| >= pi/2``, position error beyond a bound) is flagged with its
+time and frozen: divergence is data, never an exception or a NaN in the metrics.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from jaxquad.control.ptcm import Controller
+from jaxquad.integrate import plant_step
+from jaxquad.metrics import metrics_finalize, metrics_init, metrics_update
+from jaxquad.scenario import Scenario
+
+__all__ = ["SimConfig", "rollout", "Carry"]
+
+
+class SimConfig(NamedTuple):
+    """Static configuration of a rollout (hashable: changing it recompiles)."""
+
+    dt: float = 1e-3
+    duration: float = 80.0
+    windows: tuple[tuple[float, float], ...] = ((0.0, 80.0), (10.0, 80.0))
+    decimate: int = 0  # keep every k-th step in the trajectory; 0 = metrics only
+    max_position_error: float = 20.0  # m, divergence envelope
+    max_angle: float = float(jnp.pi / 2)  # rad, |phi|, |theta| envelope
+    remat: bool = False  # wrap the scan body in jax.checkpoint
+
+    @property
+    def n_steps(self) -> int:
+        n = int(round(self.duration / self.dt))
+        k = max(self.decimate, 1)
+        return -(-n // k) * k
+
+
+class Carry(NamedTuple):
+    X: Array
+    ctrl: object
+    acc: object
+    u_prev: Array
+    alive: Array
+    t_div: Array
+
+
+def _healthy(X: Array, e: Array, u: Array, cfg: SimConfig) -> Array:
+    finite = jnp.all(jnp.isfinite(X)) & jnp.all(jnp.isfinite(u))
+    att = jnp.all(jnp.abs(X[1:3]) < cfg.max_angle)
+    pos = jnp.all(jnp.abs(e[jnp.array([0, 4, 5])]) < cfg.max_position_error)
+    return finite & att & pos
+
+
+def rollout(controller: Controller, params, sc: Scenario, cfg: SimConfig):
+    """Simulate one closed loop; returns ``(metrics, trajectory)``.
+
+    ``metrics``: dict of arrays -- per window (W, ...) ``rmse``/``max_abs`` (W, 6),
+    ``chattering``/``effort`` (W, 4), ``saturated_steps``, plus ``diverged`` and
+    ``t_diverged`` (inf if healthy). ``trajectory`` is None when ``cfg.decimate == 0``, else a
+    dict of arrays with a leading time axis sampled every ``decimate`` steps: ``t``, ``X``
+    (12,), ``u`` (4,), ``e`` (6,), ``s`` (6,), ``phi_d``, ``theta_d``.
+    """
+    dtype = sc.x0.dtype
+    dt = jnp.asarray(cfg.dt, dtype)
+    windows = jnp.asarray(cfg.windows, dtype)
+
+    def step(carry: Carry, k):
+        t = k.astype(dtype) * dt
+        u, ctrl, aux = controller.step(params, carry.ctrl, carry.X, t, sc.reference, dt)
+        X = plant_step(sc, t, carry.X, u, dt)
+        ok = carry.alive & _healthy(X, aux["e"], u, cfg)
+        live = carry.alive
+        acc = metrics_update(carry.acc, windows, t, aux["e"], u, carry.u_prev, aux["sat"], live, dt)
+        keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)  # noqa: E731
+        nxt = Carry(
+            X=keep(X, carry.X),
+            ctrl=keep(ctrl, carry.ctrl),
+            acc=acc,
+            u_prev=jnp.where(live, u, carry.u_prev),
+            alive=ok,
+            t_div=jnp.where(live & ~ok, t + dt, carry.t_div),
+        )
+        out = dict(t=t, X=carry.X, u=u, e=aux["e"], s=aux["s"], phi_d=aux["phi_d"],
+                   theta_d=aux["theta_d"])
+        return nxt, out
+
+    if cfg.remat:
+        step = jax.checkpoint(step)
+
+    ctrl0 = controller.init(params, sc.x0)
+    carry0 = Carry(sc.x0, ctrl0, metrics_init(len(cfg.windows), dtype), jnp.zeros(4, dtype),
+                   jnp.asarray(True), jnp.asarray(jnp.inf, dtype))
+    n = cfg.n_steps
+    if cfg.decimate <= 0:
+        carry, _ = jax.lax.scan(lambda c, k: (step(c, k)[0], None), carry0, jnp.arange(n))
+        traj = None
+    else:
+        k = cfg.decimate
+
+        def block(c, base):
+            c, outs = jax.lax.scan(step, c, base + jnp.arange(k))
+            return c, jax.tree.map(lambda a: a[0], outs)
+
+        carry, traj = jax.lax.scan(block, carry0, jnp.arange(0, n, k))
+    metrics = metrics_finalize(carry.acc, windows, dt)
+    metrics["diverged"] = ~carry.alive
+    metrics["t_diverged"] = carry.t_div
+    return metrics, traj
