@@ -30,11 +30,18 @@ class Scenario(NamedTuple):
     disturbance: Disturbance  # d1..d6
     reference: HelixReference
     x0: Array  # (12,) initial state
+    noise_std: Array  # (12,) std of additive Gaussian measurement noise on the state
+    noise_key: Array  # (2,) uint32 raw PRNG key of the noise (used if SimConfig.noise)
 
 
 def cast(tree, dtype):
-    """Cast every floating leaf of a pytree to ``dtype``."""
-    return jax.tree.map(lambda a: jnp.asarray(a, dtype), tree)
+    """Cast every floating leaf of a pytree to ``dtype`` (integer and bool leaves are kept)."""
+
+    def one(a):
+        a = jnp.asarray(a)
+        return a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a
+
+    return jax.tree.map(one, tree)
 
 
 def paper_scenario(dtype=jnp.float32) -> Scenario:
@@ -45,6 +52,8 @@ def paper_scenario(dtype=jnp.float32) -> Scenario:
         disturbance=default_disturbance(dtype),
         reference=default_reference(dtype),
         x0=initial_state(dtype),
+        noise_std=jnp.zeros(12, dtype),
+        noise_key=jax.random.key_data(jax.random.key(0)),
     )
 
 

@@ -33,6 +33,7 @@ class SimConfig(NamedTuple):
     max_position_error: float = 20.0  # m, divergence envelope
     max_angle: float = float(jnp.pi / 2)  # rad, |phi|, |theta| envelope
     remat: bool = False  # wrap the scan body in jax.checkpoint
+    noise: bool = False  # add Scenario.noise_std * N(0, 1) to the state the controller sees
 
     @property
     def n_steps(self) -> int:
@@ -72,7 +73,11 @@ def rollout(controller: Controller, params, sc: Scenario, cfg: SimConfig):
 
     def step(carry: Carry, k):
         t = k.astype(dtype) * dt
-        u, ctrl, aux = controller.step(params, carry.ctrl, carry.X, t, sc.reference, dt)
+        obs = carry.X
+        if cfg.noise:
+            key = jax.random.fold_in(jax.random.wrap_key_data(sc.noise_key), k)
+            obs = obs + sc.noise_std * jax.random.normal(key, (12,), dtype)
+        u, ctrl, aux = controller.step(params, carry.ctrl, obs, t, sc.reference, dt)
         X = plant_step(sc, t, carry.X, u, dt)
         ok = carry.alive & _healthy(X, aux["e"], u, cfg)
         live = carry.alive
