@@ -26,13 +26,26 @@ class MetricsAcc(NamedTuple):
 
 def metrics_init(n_windows: int, dtype) -> MetricsAcc:
     z = lambda *s: jnp.zeros(s, dtype)  # noqa: E731
-    return MetricsAcc(z(n_windows, 6), z(n_windows, 6), z(n_windows), z(n_windows, 4),
-                      z(n_windows, 4), z(n_windows))
+    return MetricsAcc(
+        z(n_windows, 6),
+        z(n_windows, 6),
+        z(n_windows),
+        z(n_windows, 4),
+        z(n_windows, 4),
+        z(n_windows),
+    )
 
 
 def metrics_update(
-    acc: MetricsAcc, windows: Array, t: Array, e: Array, u: Array, u_prev: Array,
-    sat: Array, live: Array, dt: Array,
+    acc: MetricsAcc,
+    windows: Array,
+    t: Array,
+    e: Array,
+    u: Array,
+    u_prev: Array,
+    sat: Array,
+    live: Array,
+    dt: Array,
 ) -> MetricsAcc:
     """Add one step at time t; ``windows`` (W, 2); steps with ``live`` false add nothing."""
     inside = (t >= windows[:, 0]) & (t < windows[:, 1]) & live

@@ -34,7 +34,9 @@ class HelixReference(NamedTuple):
 def default_reference(dtype=jnp.float32) -> HelixReference:
     """Section 5: z_d = 0.5 + t/7, psi_d = 0, x_d = 2 cos(pi t/20), y_d = 2 sin(pi t/20)."""
     a = lambda v: jnp.asarray(v, dtype)  # noqa: E731
-    return HelixReference(z0=a(0.5), climb=a(1 / 7), radius=a(2.0), omega=a(jnp.pi / 20), psi=a(0.0))
+    return HelixReference(
+        z0=a(0.5), climb=a(1 / 7), radius=a(2.0), omega=a(jnp.pi / 20), psi=a(0.0)
+    )
 
 
 def initial_state(dtype=jnp.float32) -> Array:

@@ -91,16 +91,23 @@ def rollout(controller: Controller, params, sc: Scenario, cfg: SimConfig):
             alive=ok,
             t_div=jnp.where(live & ~ok, t + dt, carry.t_div),
         )
-        out = dict(t=t, X=carry.X, u=u, e=aux["e"], s=aux["s"], phi_d=aux["phi_d"],
-                   theta_d=aux["theta_d"])
+        out = dict(
+            t=t, X=carry.X, u=u, e=aux["e"], s=aux["s"], phi_d=aux["phi_d"], theta_d=aux["theta_d"]
+        )
         return nxt, out
 
     if cfg.remat:
         step = jax.checkpoint(step)
 
     ctrl0 = controller.init(params, sc.x0)
-    carry0 = Carry(sc.x0, ctrl0, metrics_init(len(cfg.windows), dtype), jnp.zeros(4, dtype),
-                   jnp.asarray(True), jnp.asarray(jnp.inf, dtype))
+    carry0 = Carry(
+        sc.x0,
+        ctrl0,
+        metrics_init(len(cfg.windows), dtype),
+        jnp.zeros(4, dtype),
+        jnp.asarray(True),
+        jnp.asarray(jnp.inf, dtype),
+    )
     n = cfg.n_steps
     if cfg.decimate <= 0:
         carry, _ = jax.lax.scan(lambda c, k: (step(c, k)[0], None), carry0, jnp.arange(n))

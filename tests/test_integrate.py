@@ -193,4 +193,6 @@ def test_vmap_over_plant_params_mass():
 @pytest.mark.parametrize("dtype", [jnp.float32, F64], ids=["f32", "f64"])
 def test_cast_scenario_dtype(dtype):
     sc = cast(paper_scenario(F64), dtype)
-    assert all(leaf.dtype == dtype for leaf in jax.tree.leaves(sc))
+    floats = [leaf for leaf in jax.tree.leaves(sc) if jnp.issubdtype(leaf.dtype, jnp.floating)]
+    assert len(floats) >= 20 and all(leaf.dtype == dtype for leaf in floats)
+    assert sc.x0.dtype == dtype and sc.plant.m.dtype == dtype

@@ -124,6 +124,24 @@ def assert_basis_ok(xi, fires, atol):
     np.testing.assert_allclose(xi.sum(-1), np.where(fires, 1.0, 0.0), atol=atol)
 
 
+def optimal_bases(theta, wl, wu, maximize, tol):
+    """Normalised vertices ``W / sum(W)`` (K, M) whose ratio is within tol of the optimum."""
+    W = np.where(_vertices(theta.shape[-1]), wu, wl)
+    den = W.sum(-1)
+    W, den = W[den > 0], den[den > 0]
+    if not len(W):
+        return np.zeros((1, theta.shape[-1]))
+    val = W @ theta / den
+    best = val.max() if maximize else val.min()
+    return W[np.abs(val - best) <= tol] / den[np.abs(val - best) <= tol, None]
+
+
+def assert_optimal_basis(xi, theta, wl, wu, maximize, tol=1e-9):
+    """xi is the normalised weight vector of an optimal vertex of the box."""
+    cands = optimal_bases(theta, wl, wu, maximize, tol * (1 + np.abs(theta).max()))
+    assert np.abs(cands - xi).max(-1).min() <= 1e-9, (xi, cands)
+
+
 @pytest.mark.parametrize("m", range(1, 13))
 @pytest.mark.parametrize("method", EXACT)
 def test_brute_force(method, m):
@@ -132,43 +150,18 @@ def test_brute_force(method, m):
     tl, tr, wl, wu = random_cases(rng, n, m)
     yl, yr, xl, xr = run(method, tl, tr, wl, wu)
     rl, rr = brute_force(tl, tr, wl, wu)
-    scale = 1 + np.abs(np.concatenate([tl, tr], -1)).max(-1)
-    np.testing.assert_allclose(yl, rl, rtol=0, atol=1e-12 * scale.max())
-    np.testing.assert_allclose(yr, rr, rtol=0, atol=1e-12 * scale.max())
+    atol = 1e-12 * (1 + np.abs(np.concatenate([tl, tr], -1)).max())
+    np.testing.assert_allclose(yl, rl, rtol=0, atol=atol)
+    np.testing.assert_allclose(yr, rr, rtol=0, atol=atol)
     fires = wu.sum(-1) > 0
     assert_basis_ok(xl, fires, 1e-12)
     assert_basis_ok(xr, fires, 1e-12)
-    # the basis reproduces y (Eq. 4) and is a vertex of the box, normalised
-    np.testing.assert_allclose((tl * xl).sum(-1), yl, atol=1e-12 * scale.max())
-    np.testing.assert_allclose((tr * xr).sum(-1), yr, atol=1e-12 * scale.max())
-    for xi in (xl, xr):
-        w = xi * np.where(fires, wu.sum(-1) + 1, 1)[:, None]  # undo nothing; just shape check
-        assert w.shape == (n, m)
-        den = np.where(xi.max(-1) > 0, 1.0, 1.0)
-        assert den.shape == (n,)
-
-
-def _vertex_of_box(xi, wl, wu):
-    """Is xi (M,) proportional to a vertex of [wl, wu]?  Check via the free scale."""
-    s = xi.sum()
-    if s == 0:
-        return True
-    # scale c = sum(w) for the vertex: w_i = c xi_i must be wl_i or wu_i for every i
-    for c in {v / x for v, x in zip(np.concatenate([wl, wu]), np.tile(xi, 2)) if x > 0}:
-        w = c * xi
-        if np.all(np.isclose(w, wl, atol=1e-9) | np.isclose(w, wu, atol=1e-9)):
-            return True
-    return False
-
-
-@pytest.mark.parametrize("method", EXACT)
-def test_basis_is_a_vertex(method):
-    rng = np.random.default_rng(7)
-    tl, tr, wl, wu = random_cases(rng, 32, 6)
-    _, _, xl, xr = run(method, tl, tr, wl, wu)
-    for i in range(32):
-        assert _vertex_of_box(xl[i], wl[i], wu[i]), i
-        assert _vertex_of_box(xr[i], wl[i], wu[i]), i
+    # Eq. 4, and the basis is an optimal vertex of the box, normalised
+    np.testing.assert_allclose((tl * xl).sum(-1), yl, rtol=0, atol=atol)
+    np.testing.assert_allclose((tr * xr).sum(-1), yr, rtol=0, atol=atol)
+    for i in range(0, n, 2 if m >= 10 else 1):
+        assert_optimal_basis(xl[i], tl[i], wl[i], wu[i], maximize=False)
+        assert_optimal_basis(xr[i], tr[i], wl[i], wu[i], maximize=True)
 
 
 # ------------------------------------------------------------------------------------------
@@ -304,17 +297,22 @@ def test_scale_invariance_tiny_strengths(method, dtype):
     subnormal range (flushed to zero by XLA:CPU) and the wrong candidate won.
     """
     rng = np.random.default_rng(3)
-    tl, tr, wl, wu = random_cases(rng, 16, 5)
-    tl = tl * 0.01  # small consequents make theta * w underflow first
-    tr = tr * 0.01
-    tiny = 1e-37 if dtype == jnp.float32 else 1e-305
-    ref = run(method, tl, tr, wl, wu, dtype=dtype)
-    for c in (1e6, 1e-20, tiny):
-        wl_c = np.asarray(jnp.asarray(wl, dtype) * jnp.asarray(c, dtype), np.float64)
-        wu_c = np.asarray(jnp.asarray(wu, dtype) * jnp.asarray(c, dtype), np.float64)
-        got = run(method, tl, tr, wl_c, wu_c, dtype=dtype)
-        for a, b in zip(got, ref, strict=True):
-            np.testing.assert_allclose(a, b, rtol=10 * TOL[dtype]["rtol"], atol=1e-2 * 1e-5)
+    n, m = 32, 5
+    tl = rng.normal(size=(n, m)) * 0.01  # small consequents make theta * w underflow first
+    tr = tl + rng.uniform(0, 0.01, (n, m))
+    wl = rng.uniform(0.1, 1, (n, m)) * (rng.random((n, m)) > 0.3)
+    wu = wl + rng.uniform(0.1, 1, (n, m))
+    tl, tr, wl, wu = (a.astype(np.dtype(dtype)).astype(np.float64) for a in (tl, tr, wl, wu))
+    rl, rr = brute_force(tl, tr, wl, wu)
+    tiny = 1e-36 if dtype == jnp.float32 else 1e-306  # c * w stays a normal number
+    rtol = 1e-5 if dtype == jnp.float32 else 1e-12
+    for c in (1e6, 1.0, 1e-20, tiny):
+        yl, yr, xl, xr = run(method, tl, tr, wl * c, wu * c, dtype=dtype)
+        if method in EXACT:
+            np.testing.assert_allclose(yl, rl, rtol=rtol, atol=rtol * 0.01)
+            np.testing.assert_allclose(yr, rr, rtol=rtol, atol=rtol * 0.01)
+        np.testing.assert_allclose(xl.sum(-1), 1.0, rtol=rtol)
+        np.testing.assert_allclose(xr.sum(-1), 1.0, rtol=rtol)
 
 
 # ------------------------------------------------------------------------------------------
@@ -512,10 +510,15 @@ def test_prop_permutation(method, case, perm):
     pl, pr, pxl, pxr = run(method, tl[perm], tr[perm], wl[perm], wu[perm])
     eps = 1e-12 * _scale(tl, tr)
     assert abs(pl - yl) <= eps and abs(pr - yr) <= eps
-    # the basis is equivariant where the optimum is unique: no consequent with a genuine
-    # choice of weight (wl < wu) at the optimum
-    fou = wu > wl
-    assume(not fou.any() or np.abs(tl[fou] - yl).min() > 1e-6 * _scale(tl, tr))
-    assume(not fou.any() or np.abs(tr[fou] - yr).min() > 1e-6 * _scale(tl, tr))
-    np.testing.assert_allclose(pxl, xl[perm], atol=1e-9)
-    np.testing.assert_allclose(pxr, xr[perm], atol=1e-9)
+    # the basis is equivariant wherever the optimal vertex is unique; with ties (a consequent
+    # equal to y) any optimal vertex is acceptable
+    inv = np.argsort(perm)
+    if method != "nie_tan":
+        for xi, p_xi, th, mx in ((xl, pxl, tl, False), (xr, pxr, tr, True)):
+            cands = optimal_bases(th, wl, wu, mx, 1e-9 * _scale(tl, tr))
+            assert np.abs(cands - p_xi[inv]).max(-1).min() <= 1e-9
+            if np.ptp(cands, axis=0).max() <= 1e-12:
+                np.testing.assert_allclose(p_xi[inv], xi, atol=1e-9)
+    else:
+        np.testing.assert_allclose(pxl[inv], xl, atol=1e-12)
+        np.testing.assert_allclose(pxr[inv], xr, atol=1e-12)

@@ -79,7 +79,7 @@ def _a(v, dtype):
 
 
 def ptcm_gains(dtype=jnp.float32) -> PTCMGains:
-    """The PTCM column of Table 2; ``vartheta = N / 2`` (our choice, documented)."""
+    """The PTCM column of Table 2; ``vartheta = N / 10`` (our choice, documented)."""
     N = _a([0.11, 0.78, 0.18, 0.12, 0.08, 0.15], dtype)
     return PTCMGains(
         lam=_a([48, 20, 20, 10, 5, 5], dtype),
@@ -89,7 +89,7 @@ def ptcm_gains(dtype=jnp.float32) -> PTCMGains:
         gamma_alpha=_a([140, 20, 15, 80, 20, 10], dtype),
         gamma_mu=_a([178, 145, 110, 64, 92, 80], dtype),
         N=N,
-        vartheta=0.5 * N,
+        vartheta=0.1 * N,
     )
 
 
@@ -105,7 +105,7 @@ def cmtc_gains(dtype=jnp.float32) -> CMTCGains:
     )
 
 
-def _sets(scale, dtype, lo=0.35, hi=0.6) -> IT2Gaussian:
+def _sets(scale, dtype, lo=0.5, hi=0.7) -> IT2Gaussian:
     """Three IT2 Gaussians (negative, zero, positive) per row with uncertain sigma."""
     scale = jnp.asarray(scale, dtype)[:, None]
     centers = scale * jnp.asarray([-1.0, 0.0, 1.0], dtype)

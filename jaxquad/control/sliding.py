@@ -62,4 +62,3 @@ def safe_divide(num: Array, den: Array, floor: Array | float = 0.0) -> Array:
     lim = jnp.maximum(jnp.asarray(floor, den.dtype), tiny)
     sgn = jnp.where(den < 0, -1.0, 1.0).astype(den.dtype)
     return num / jnp.where(jnp.abs(den) < lim, sgn * lim, den)
-

@@ -108,31 +108,60 @@ def _exact_sorted(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array
 
 
 def _km(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
-    """Iterative Karnik-Mendel: switch at the current estimate until it stops moving."""
+    """Iterative Karnik-Mendel: switch at the current estimate until it stops moving.
+
+    The switch is exact, with no tie tolerance (an absolute tolerance hands a rule near ``y``
+    the wrong bound, which moves ``y`` by O(1) when the other strengths are tiny). Rules whose
+    consequent equals the rounded ``y`` are tried with both bounds and the better
+    configuration is kept. The extreme consequent among the firing rules always takes its
+    upper strength, as it does at the optimum, so a ``y`` rounded just past it cannot switch
+    every rule to its lower strength. The best configuration met is returned.
+    """
     m = theta.shape[-1]
     w = 0.5 * (w_a + w_b)
     den = jnp.sum(w)
     y0 = jnp.where(den > 0, jnp.sum(theta * w) / jnp.where(den > 0, den, 1.0), 0.0)
+    inf = jnp.asarray(jnp.inf, theta.dtype)
+    worst = -inf if maximize else inf
 
-    tol = 16 * jnp.finfo(theta.dtype).eps * (1 + jnp.max(jnp.abs(theta)))
+    if maximize:  # w_a: lower strength, below y; w_b: upper strength
+        top = jnp.max(jnp.where(w_b > 0, theta, -inf))
 
-    def weights(y):  # rules tied with y (to rounding) take the upper strength on both sides
-        return jnp.where((theta < y - tol) if maximize else (theta <= y + tol), w_a, w_b)
+        def configs(y):  # ties with the upper strength / with the lower strength
+            t = jnp.minimum(y, top)
+            return jnp.where(theta < t, w_a, w_b), jnp.where(theta <= y, w_a, w_b)
+    else:  # w_a: upper strength, at or below y; w_b: lower strength
+        bottom = jnp.min(jnp.where(w_a > 0, theta, inf))
 
-    def body(_, y):
-        W = weights(y)
+        def configs(y):
+            t = jnp.maximum(y, bottom)
+            return jnp.where(theta <= t, w_a, w_b), jnp.where(theta < y, w_a, w_b)
+
+    def value(W):
         d = jnp.sum(W)
-        return jnp.where(d > 0, jnp.sum(theta * W) / jnp.where(d > 0, d, 1.0), y)
+        ok = d > 0
+        return jnp.where(ok, jnp.sum(theta * W) / jnp.where(ok, d, 1.0), worst)
 
-    y = jax.lax.fori_loop(0, m + 2, body, y0)
-    W = weights(y)
+    def pick(v1, W1, v2, W2):
+        second = (v2 > v1) if maximize else (v2 < v1)
+        return jnp.where(second, v2, v1), jnp.where(second, W2, W1)
+
+    def body(_, carry):
+        y, best, W_best = carry
+        W1, W2 = configs(y)
+        v, W = pick(value(W1), W1, value(W2), W2)
+        best, W_best = pick(best, W_best, v, W)
+        return jnp.where(jnp.isfinite(v), v, y), best, W_best
+
+    _, _, W = jax.lax.fori_loop(0, m + 2, body, (y0, worst, jnp.zeros_like(w)))
     d = jnp.sum(W)
     return jnp.where(d > 0, W / jnp.where(d > 0, d, 1.0), jnp.zeros_like(W))
 
 
 def _nie_tan(w_lower: Array, w_upper: Array) -> Array:
+    """``(w_lower + w_upper) / sum(w_lower + w_upper)`` over the last axis (0 if it is 0)."""
     w = w_lower + w_upper
-    d = jnp.sum(w)
+    d = jnp.sum(w, axis=-1, keepdims=True)
     return jnp.where(d > 0, w / jnp.where(d > 0, d, 1.0), jnp.zeros_like(w))
 
 
@@ -192,5 +221,8 @@ def type_reduce(
 
 
 def weighted_average_basis(w: Array) -> Array:
-    """Type-1 fuzzy basis ``w / sum(w)`` (0 if nothing fires); the zero-FOU limit of Eq. 4."""
+    """Type-1 fuzzy basis ``w / sum(w)`` (0 if nothing fires); the zero-FOU limit of Eq. 4.
+
+    Shapes (..., M) -> (..., M): each rule base (last axis) is normalised on its own.
+    """
     return _nie_tan(w, w)

@@ -1,0 +1,98 @@
+"""``jaxquad`` command line: parse, validate, call a library function, write.
+
+Errors in the input (bad flags, bad configuration, unwritable output) print one line
+``jaxquad: error: ...`` and exit with status 2, before anything is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+class UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, no usage dump
+        raise UsageError(message)
+
+
+def _check_out_dir(path: str) -> Path:
+    out = Path(path)
+    probe = out
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise UsageError(f"--out '{path}': '{probe}' is not a directory")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise UsageError(f"--out '{path}': directory '{probe}' is not writable")
+    return out
+
+
+def _simulate(args) -> int:
+    from jaxquad.config import load_config
+    from jaxquad.simulate import CONTROLLERS, simulate, write_outputs
+
+    cfg = load_config(
+        args.config, {"sim.duration": args.duration, "sim.dt": args.dt, "sim.dtype": args.dtype}
+    )
+    out = _check_out_dir(args.out)
+    names = CONTROLLERS if args.controller == "both" else (args.controller,)
+    results = {}
+    for name in names:
+        print(
+            f"simulating {name}: {cfg.sim.duration:g} s at dt = {cfg.sim.dt:g} s ({cfg.sim.dtype})",
+            flush=True,
+        )
+        results[name] = simulate(name, cfg)
+    written = write_outputs(out, results)
+    from jaxquad.simulate import metrics_json, window_name
+
+    for name, (metrics, traj) in results.items():
+        m = metrics_json(metrics, traj["windows"])
+        w = window_name(tuple(traj["windows"][-1]))
+        r = m["windows"][w]["rmse"]
+        c = m["windows"][w]["chattering"]
+        print(
+            f"{name}: diverged={m['diverged']}  RMS[{w}] x={r['x']:.4f} y={r['y']:.4f} "
+            f"z={r['z']:.4f} m  chattering u2={c['u2']:.3g} u3={c['u3']:.3g}"
+        )
+    print(f"wrote {len(written)} entries to {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="jaxquad", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    s = sub.add_parser("simulate", help="run the paper scenario and write figures + metrics")
+    s.add_argument("--controller", choices=["ptcm", "cmtc", "both"], default="both")
+    s.add_argument("--duration", type=float, help="seconds (default 80)")
+    s.add_argument("--dt", type=float, help="controller/plant step in seconds (default 0.001)")
+    s.add_argument("--dtype", choices=["float32", "float64"], help="default float64")
+    s.add_argument("--config", help="TOML file (see README, Configuration)")
+    s.add_argument("--out", required=True, help="output directory")
+    s.set_defaults(func=_simulate)
+    return p
+
+
+def main(argv=None) -> int:
+    from jaxquad.config import ConfigError
+
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except (UsageError, ConfigError) as err:
+        print(f"jaxquad: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,256 @@
+"""TOML configuration -> validated settings -> pytrees (scenario, gains, design).
+
+Validation uses pydantic (``extra="forbid"``: unknown keys are errors) so that every bad
+value is reported with its dotted field name and allowed range. :func:`load_config` raises
+:class:`ConfigError` with a one-line message; the CLI turns it into exit status 2.
+Every section is optional; omitted fields take the paper's values (README, "Configuration").
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+import jax.numpy as jnp
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from jaxquad.control.params import (
+    CMTCGains,
+    FuzzyDesign,
+    PTCMGains,
+    _sets,
+    cmtc_gains,
+    default_design,
+    ptcm_gains,
+)
+from jaxquad.disturbance import Disturbance, Variation
+from jaxquad.plant import PlantParams
+from jaxquad.reference import INITIAL_X, HelixReference
+from jaxquad.scenario import Scenario, cast, paper_scenario
+
+__all__ = ["Config", "ConfigError", "load_config", "parse_config"]
+
+Vec6 = Annotated[list[float], Field(min_length=6, max_length=6)]
+Pos = Annotated[float, Field(gt=0)]
+
+
+class ConfigError(ValueError):
+    """A configuration problem; ``str(err)`` is a one-line message naming the field."""
+
+
+class _M(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SimSection(_M):
+    dt: Annotated[float, Field(gt=0, lt=0.05)] = 1e-3
+    duration: Pos = 80.0
+    dtype: Literal["float32", "float64"] = "float64"
+    trajectory_hz: Annotated[float, Field(gt=0, le=1000)] = 100.0
+    max_position_error: Pos = 20.0
+
+
+class PlantSection(_M):
+    m: Pos = 2.8
+    Ix: Pos = 1.98e-2
+    Iy: Pos = 1.92e-2
+    Iz: Pos = 2.94e-2
+    kx: Annotated[float, Field(ge=0)] = 0.24
+    ky: Annotated[float, Field(ge=0)] = 0.24
+    kz: Annotated[float, Field(ge=0)] = 0.24
+    g: Pos = 9.8
+
+
+class DisturbanceSection(_M):
+    sin_amp: list[float] = [0.4, 0.25, 0.15]
+    sin_freq: list[float] = [0.5, 1.3, 3.1]
+    sin_phase: list[float] = [0.0, 1.0, 2.0]
+    gust_t0: list[float] = [8.0, 27.0, 46.0, 63.0]
+    gust_dur: list[Pos] = [3.0, 2.0, 4.0, 2.5]
+    gust_amp: list[float] = [0.6, -0.5, 0.6, -0.4]
+    d14_amp: Annotated[list[float], Field(min_length=2, max_length=2)] = [1.5, 1.5]
+    d14_freq: Annotated[list[float], Field(min_length=2, max_length=2)] = [0.5, 0.5]
+    d14_phase: Annotated[list[float], Field(min_length=2, max_length=2)] = [0.0, 0.0]
+    damping: Annotated[list[float], Field(min_length=3, max_length=3)] = [0.15, 0.15, 0.15]
+    dm_amp: Annotated[float, Field(ge=0)] = 1.2
+    dI_amp: Annotated[list[float], Field(min_length=3, max_length=3)] = [0.7e-2, 0.7e-2, 1e-2]
+    variation_freq: Annotated[float, Field(ge=0)] = 1.0
+
+
+class ReferenceSection(_M):
+    z0: float = 0.5
+    climb: float = 1 / 7
+    radius: Annotated[float, Field(ge=0)] = 2.0
+    omega: float = float(jnp.pi / 20)
+    psi: float = 0.0
+    x0: Vec6 = list(INITIAL_X)
+
+
+def _positive(name):
+    def check(v):
+        if any(x <= 0 for x in v):
+            raise ValueError(f"every entry of {name} must be > 0")
+        return v
+
+    return check
+
+
+class PTCMSection(_M):
+    lam: Vec6 = [48, 20, 20, 10, 5, 5]
+    gamma_f: Vec6 = [5, 6, 8, 6, 2, 2]
+    gamma_g: Vec6 = [0.0011, 0.0014, 0.0016, 0.0012, 0.0015, 0.0015]
+    gamma_eta: Vec6 = [70, 20, 25, 65, 10, 5]
+    gamma_alpha: Vec6 = [140, 20, 15, 80, 20, 10]
+    gamma_mu: Vec6 = [178, 145, 110, 64, 92, 80]
+    N: Vec6 = [0.11, 0.78, 0.18, 0.12, 0.08, 0.15]
+    vartheta: Vec6 | None = None  # default N / 10
+    type_reduction: Literal["exact", "exact_sort", "nie_tan", "km"] = "exact"
+    g_floor: Annotated[float, Field(ge=0)] = 0.0
+
+    @field_validator("N")
+    @classmethod
+    def _n_range(cls, v):
+        if any(not (0 < x <= 1) for x in v):
+            raise ValueError("every entry of N must be in (0, 1]")
+        return v
+
+    _pos = field_validator("lam", "gamma_f", "gamma_g", "gamma_eta", "gamma_alpha", "gamma_mu")(
+        classmethod(lambda cls, v: _positive("the gains")(v))
+    )
+
+
+class CMTCSection(_M):
+    lam: Vec6 = [14, 4, 4, 14, 16, 16]
+    gamma_f: Vec6 = [5, 5, 10, 5, 2, 2]
+    gamma_g: Vec6 = [0.0011, 0.0014, 0.0016, 0.0012, 0.0015, 0.0015]
+    alpha: Vec6 = [1.5, 0.2, 0.5, 0.6, 0.1, 0.6]
+    beta: Vec6 = [2, 0.4, 0.5, 0.5, 0.3, 0.4]
+    vartheta: Vec6 = [0.05] * 6
+    st_form: Literal["standard", "literal"] = "standard"
+    gravity_prior: bool = False
+    g_floor: Annotated[float, Field(ge=0)] = 0.0
+
+    _pos = field_validator("lam", "gamma_f", "gamma_g", "alpha", "beta")(
+        classmethod(lambda cls, v: _positive("the gains")(v))
+    )
+
+
+class DesignSection(_M):
+    edot_scale: Vec6 = [0.5, 1.0, 1.0, 0.5, 0.5, 0.5]
+    s_scale: Vec6 = [0.11, 0.78, 0.18, 0.12, 0.08, 0.15]
+    att_scale: Annotated[list[Pos], Field(min_length=2, max_length=2)] = [0.3, 0.3]
+    sigma_lo: Annotated[float, Field(gt=0)] = 0.5
+    sigma_hi: Annotated[float, Field(gt=0)] = 0.7
+    filter_omega: Pos = 40.0
+    filter_zeta: Pos = 1.0
+
+    _pos = field_validator("edot_scale", "s_scale")(
+        classmethod(lambda cls, v: _positive("the scales")(v))
+    )
+
+
+class Config(_M):
+    sim: SimSection = SimSection()
+    plant: PlantSection = PlantSection()
+    disturbance: DisturbanceSection = DisturbanceSection()
+    reference: ReferenceSection = ReferenceSection()
+    ptcm: PTCMSection = PTCMSection()
+    cmtc: CMTCSection = CMTCSection()
+    design: DesignSection = DesignSection()
+
+    # --- pytrees -----------------------------------------------------------------------
+    @property
+    def dtype(self):
+        return jnp.float64 if self.sim.dtype == "float64" else jnp.float32
+
+    def scenario(self) -> Scenario:
+        dt, d, r = self.dtype, self.disturbance, self.reference
+        a = lambda v: jnp.asarray(v, dt)  # noqa: E731
+        base = paper_scenario(dt)
+        return base._replace(
+            plant=cast(PlantParams(**self.plant.model_dump()), dt),
+            variation=Variation(a(d.dm_amp), a(d.dI_amp), a(d.variation_freq), a(0.0)),
+            disturbance=Disturbance(
+                *(a(getattr(d, f)) for f in Disturbance._fields),
+            ),
+            reference=HelixReference(a(r.z0), a(r.climb), a(r.radius), a(r.omega), a(r.psi)),
+            x0=jnp.concatenate([a(r.x0), jnp.zeros(6, dt)]),
+        )
+
+    def design_tree(self, gravity_prior: bool = False) -> FuzzyDesign:
+        dt, s = self.dtype, self.design
+        base = default_design(dt, PlantParams(**self.plant.model_dump()), gravity_prior)
+        sets = lambda sc: _sets(sc, dt, s.sigma_lo, s.sigma_hi)  # noqa: E731
+        return base._replace(
+            edot=sets(s.edot_scale),
+            edot_range=2 * jnp.asarray(s.edot_scale, dt),
+            att=sets(s.att_scale),
+            att_range=2 * jnp.asarray(s.att_scale, dt),
+            s=sets(s.s_scale),
+            s_range=2 * jnp.asarray(s.s_scale, dt),
+            filter_omega=jnp.asarray(s.filter_omega, dt),
+            filter_zeta=jnp.asarray(s.filter_zeta, dt),
+        )
+
+    def ptcm_gains(self) -> PTCMGains:
+        p, dt = self.ptcm, self.dtype
+        vt = p.vartheta if p.vartheta is not None else [0.1 * n for n in p.N]
+        return ptcm_gains(dt)._replace(
+            **{f: jnp.asarray(getattr(p, f), dt) for f in PTCMGains._fields if f != "vartheta"},
+            vartheta=jnp.asarray(vt, dt),
+        )
+
+    def cmtc_gains(self) -> CMTCGains:
+        c, dt = self.cmtc, self.dtype
+        return cmtc_gains(dt)._replace(
+            **{f: jnp.asarray(getattr(c, f), dt) for f in CMTCGains._fields}
+        )
+
+
+def _one_line(err: ValidationError) -> str:
+    e = err.errors()[0]
+    loc = ".".join(str(x) for x in e["loc"])
+    msg = e["msg"].removeprefix("Value error, ")
+    more = f" (and {len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
+    return f"config field '{loc}': {msg}{more}"
+
+
+def parse_config(data: dict) -> Config:
+    """Validate a configuration mapping; raises :class:`ConfigError`."""
+    try:
+        cfg = Config.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_one_line(err)) from None
+    if cfg.design.sigma_lo > cfg.design.sigma_hi:
+        raise ConfigError("config field 'design.sigma_lo': must be <= design.sigma_hi")
+    d = cfg.disturbance
+    for grp in (("sin_amp", "sin_freq", "sin_phase"), ("gust_t0", "gust_dur", "gust_amp")):
+        if len({len(getattr(d, f)) for f in grp}) != 1:
+            raise ConfigError(
+                f"config field 'disturbance.{grp[1]}': {', '.join(grp)} must have the same length"
+            )
+    return cfg
+
+
+def load_config(path: str | Path | None, overrides: dict | None = None) -> Config:
+    """Read a TOML file (or none: all defaults), apply ``{"sim.dt": 0.002, ...}`` overrides."""
+    data: dict = {}
+    if path is not None:
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file '{path}': not found") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"config file '{path}': malformed TOML ({err})") from None
+    for dotted, value in (overrides or {}).items():
+        if value is None:
+            continue
+        node = data
+        *parents, leaf = dotted.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"config field '{p}': must be a table")
+        node[leaf] = value
+    return parse_config(data)
