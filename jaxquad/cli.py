@@ -69,6 +69,46 @@ def _simulate(args) -> int:
     return 0
 
 
+def _ints(text: str) -> list[int]:
+    try:
+        vals = [int(v) for v in text.split(",") if v]
+    except ValueError:
+        raise UsageError(f"expected comma-separated integers, got {text!r}") from None
+    if not vals or any(v <= 0 for v in vals):
+        raise UsageError(f"expected positive integers, got {text!r}")
+    return vals
+
+
+def _bench(args) -> int:
+    import json
+
+    from jaxquad import bench
+
+    for d in args.dtypes:
+        if d not in ("float32", "float64"):
+            raise UsageError(f"--dtypes: {d!r} is not float32 or float64")
+    if args.json:
+        _check_out_dir(str(Path(args.json).parent) or ".")
+    opts = dict(
+        controllers=args.controllers,
+        batches=args.batches,
+        chunks=args.chunks,
+        dtypes=args.dtypes,
+        steps=args.steps,
+        repeats=args.repeats,
+        devices=args.devices,
+    )
+    print(bench.header(), flush=True)
+    rows = bench.main_devices(argparse.Namespace(**opts))
+    print(bench._table(rows))
+    if args.json:
+        tmp = Path(args.json).with_suffix(".tmp")
+        tmp.write_text(json.dumps({"header": bench.header(), "rows": rows}, indent=2) + "\n")
+        os.replace(tmp, args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="jaxquad", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -80,6 +120,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", help="TOML file (see README, Configuration)")
     s.add_argument("--out", required=True, help="output directory")
     s.set_defaults(func=_simulate)
+    b = sub.add_parser("bench", help="closed-loop throughput, compile time, peak RSS")
+    b.add_argument("--controllers", type=lambda t: t.split(","), default=["ptcm", "cmtc"])
+    b.add_argument("--batches", type=_ints, default=[1, 64, 1024, 4096])
+    b.add_argument("--chunks", type=_ints, default=None, help="chunk sizes (default: whole)")
+    b.add_argument("--dtypes", type=lambda t: t.split(","), default=["float32"])
+    b.add_argument("--devices", type=_ints, default=[1], help="device counts, e.g. 1,2")
+    b.add_argument("--steps", type=int, default=200, help="closed-loop steps per run")
+    b.add_argument("--repeats", type=int, default=3)
+    b.add_argument("--json", help="write the rows as JSON to this file")
+    b.set_defaults(func=_bench)
     return p
 
 

@@ -5,8 +5,8 @@ linear-fractional function over the weight box ``[w_lower, w_upper]`` sits at a 
 ``y_l`` / ``y_r`` are the min / max of ``sum(theta w) / sum(w)`` over all 2^M vertices (vertices
 with ``sum(w) == 0`` excluded; none left means "does not fire": ``y_l = y_r = 0``).
 
-Jitted functions are cached per method and the shapes are fixed per test, so XLA compiles each
-(method, shape, dtype) once.
+Compile time dominates on CPU, so every method is evaluated by one jitted function on batches
+of a fixed size, for a handful of rule counts (SHAPES); results are memoised per input.
 """
 
 from __future__ import annotations
@@ -27,6 +27,11 @@ from jaxquad.fuzzy import METHODS, type_reduce, type_reduce_basis, weighted_aver
 
 #: methods that must reach the exact KM optimum
 EXACT = ("exact", "exact_onehot", "exact_sort", "km")
+#: rule counts that are compiled; other counts are padded up with rules that do not fire
+SHAPES = (1, 3, 6, 8, 9, 12)
+#: rows per jitted call (inputs are padded with rule bases that do not fire)
+BATCH = 64
+F32, F64 = jnp.float32, jnp.float64
 
 
 def test_method_list_is_classified():
@@ -59,44 +64,100 @@ def brute_force(tl, tr, wl, wu):
     return np.where(fires, yl, 0.0), np.where(fires, yr, 0.0)
 
 
+def optimal_bases(theta, wl, wu, maximize, tol):
+    """Normalised vertices ``W / sum(W)`` (K, M) whose ratio is within tol of the optimum."""
+    W = np.where(_vertices(theta.shape[-1]), wu, wl)
+    den = W.sum(-1)
+    W, den = W[den > 0], den[den > 0]
+    if not len(W):
+        return np.zeros((1, theta.shape[-1]))
+    val = W @ theta / den
+    near = np.abs(val - (val.max() if maximize else val.min())) <= tol
+    return W[near] / den[near, None]
+
+
+def assert_optimal_basis(xi, theta, wl, wu, maximize, tol=1e-9):
+    """xi is the normalised weight vector of an optimal vertex of the box."""
+    cands = optimal_bases(theta, wl, wu, maximize, tol * (1 + np.abs(theta).max()))
+    assert np.abs(cands - xi).max(-1).min() <= 1e-9, (xi, cands)
+
+
 def weighted_average(theta, w):
     w = np.asarray(w, np.float64)
     return (np.asarray(theta, np.float64) * w).sum(-1) / w.sum(-1)
 
 
+def assert_basis_ok(xi, fires, atol):
+    """xi >= 0 and sums to 1 where the rule base fires, all zero where it does not."""
+    assert np.all(xi >= -atol)
+    np.testing.assert_allclose(xi.sum(-1), np.where(fires, 1.0, 0.0), atol=atol)
+
+
 # ------------------------------------------------------------------------------------------
-# cached jitted callables
+# jitted evaluation of all methods at once, memoised
 
 
 @functools.cache
-def _reducer(method: str):
-    """jit of (theta_l, theta_r, w_lower, w_upper) -> (y_l, y_r, xi_l, xi_r), leading axes ok."""
-
+def _all_methods():
     def f(tl, tr, wl, wu):
-        yl, yr = type_reduce(tl, tr, wl, wu, method)
-        xl, xr = type_reduce_basis(tl, tr, wl, wu, method)
-        return yl, yr, xl, xr
+        out = {}
+        for m in METHODS:
+            yl, yr = type_reduce(tl, tr, wl, wu, m)
+            xl, xr = type_reduce_basis(tl, tr, wl, wu, m)
+            out[m] = (yl, yr, xl, xr)
+        return out
 
     return jax.jit(f)
 
 
 @functools.cache
-def _grads(method: str):
-    """Batched reverse- and forward-mode derivatives of y_l + 2 y_r w.r.t. all four inputs."""
+def _all_grads():
+    """Per method, reverse- and forward-mode Jacobians of (y_l, y_r) w.r.t. all four inputs,
+    as arrays (2 modes, 2 outputs, 4 inputs, N, M)."""
 
-    def scalar(tl, tr, wl, wu):
-        yl, yr = type_reduce(tl, tr, wl, wu, method)
-        return yl + 2.0 * yr
+    def f(tl, tr, wl, wu):
+        out = {}
+        for m in METHODS:
+            g = functools.partial(type_reduce, method=m)
+            rev = jax.vmap(jax.jacrev(g, argnums=(0, 1, 2, 3)))(tl, tr, wl, wu)
+            fwd = jax.vmap(jax.jacfwd(g, argnums=(0, 1, 2, 3)))(tl, tr, wl, wu)
+            out[m] = jnp.stack([jnp.stack([jnp.stack(d) for d in r]) for r in (rev, fwd)])
+        return out
 
-    rev = jax.vmap(jax.grad(scalar, argnums=(0, 1, 2, 3)))
-    fwd = jax.vmap(jax.jacfwd(scalar, argnums=(0, 1, 2, 3)))
-    return jax.jit(lambda *a: (rev(*a), fwd(*a)))
+    return jax.jit(f)
 
 
-def run(method, *args, dtype=jnp.float64):
-    """Call the method with inputs cast to dtype; return float64 NumPy outputs."""
-    out = _reducer(method)(*(jnp.asarray(a, dtype) for a in args))
-    return tuple(np.asarray(o, np.float64) for o in out)
+_MEMO: dict = {}
+
+
+def _batched(fn, args, dtype):
+    """Apply fn to (N, M) inputs in chunks of BATCH rows; returns float64 NumPy pytrees."""
+    args = [np.atleast_2d(np.asarray(a, np.float64)) for a in args]
+    key = (fn, jnp.dtype(dtype).name, args[0].shape, *(a.tobytes() for a in args))
+    if key in _MEMO:
+        return _MEMO[key]
+    n, m = args[0].shape
+    assert m in SHAPES, m
+    pad = -n % BATCH
+    args = [np.concatenate([a, np.zeros((pad, m))]) for a in args]
+    chunks = []
+    for i in range(0, n + pad, BATCH):
+        chunk = [jnp.asarray(a[i : i + BATCH], dtype) for a in args]
+        chunks.append(jax.tree.map(lambda x: np.asarray(x, np.float64), fn()(*chunk)))
+    out = jax.tree.map(lambda *xs: np.concatenate(xs, axis=-2 if xs[0].ndim > 1 else 0), *chunks)
+    out = jax.tree.map(lambda x: x[..., :n, :] if x.ndim > 1 else x[:n], out)
+    _MEMO[key] = out
+    return out
+
+
+def run(method, *args, dtype=F64):
+    """(y_l, y_r, xi_l, xi_r) of one method for (N, M) inputs cast to dtype, as float64."""
+    return _batched(_all_methods, args, dtype)[method]
+
+
+def grads(method, *args):
+    """float64 Jacobians (mode, output, input, N, M); mode 0 = reverse, 1 = forward."""
+    return _batched(_all_grads, args, F64)[method]
 
 
 # ------------------------------------------------------------------------------------------
@@ -118,28 +179,17 @@ def random_cases(rng: np.random.Generator, n: int, m: int):
     return tl, tr, wl, wu
 
 
-def assert_basis_ok(xi, fires, atol):
-    """xi >= 0 and sums to 1 where the rule base fires, all zero where it does not."""
-    assert np.all(xi >= -atol)
-    np.testing.assert_allclose(xi.sum(-1), np.where(fires, 1.0, 0.0), atol=atol)
-
-
-def optimal_bases(theta, wl, wu, maximize, tol):
-    """Normalised vertices ``W / sum(W)`` (K, M) whose ratio is within tol of the optimum."""
-    W = np.where(_vertices(theta.shape[-1]), wu, wl)
-    den = W.sum(-1)
-    W, den = W[den > 0], den[den > 0]
-    if not len(W):
-        return np.zeros((1, theta.shape[-1]))
-    val = W @ theta / den
-    best = val.max() if maximize else val.min()
-    return W[np.abs(val - best) <= tol] / den[np.abs(val - best) <= tol, None]
-
-
-def assert_optimal_basis(xi, theta, wl, wu, maximize, tol=1e-9):
-    """xi is the normalised weight vector of an optimal vertex of the box."""
-    cands = optimal_bases(theta, wl, wu, maximize, tol * (1 + np.abs(theta).max()))
-    assert np.abs(cands - xi).max(-1).min() <= 1e-9, (xi, cands)
+def pad_rules(rng, cases, p):
+    """Embed M-rule bases into p >= M rules at random positions; the extra rules never fire."""
+    tl, tr, wl, wu = cases
+    n, m = tl.shape
+    out = [rng.normal(size=(n, p)) * 3, None, np.zeros((n, p)), np.zeros((n, p))]
+    out[1] = out[0] + 1.0
+    for i in range(n):
+        pos = np.sort(rng.choice(p, m, replace=False))
+        for k, a in enumerate((tl, tr, wl, wu)):
+            out[k][i, pos] = a[i]
+    return tuple(out)
 
 
 @pytest.mark.parametrize("m", range(1, 13))
@@ -147,7 +197,8 @@ def assert_optimal_basis(xi, theta, wl, wu, maximize, tol=1e-9):
 def test_brute_force(method, m):
     rng = np.random.default_rng(1000 + m)
     n = 32 if m < 10 else 8
-    tl, tr, wl, wu = random_cases(rng, n, m)
+    p = min(s for s in SHAPES if s >= m)
+    tl, tr, wl, wu = pad_rules(rng, random_cases(rng, n, m), p)
     yl, yr, xl, xr = run(method, tl, tr, wl, wu)
     rl, rr = brute_force(tl, tr, wl, wu)
     atol = 1e-12 * (1 + np.abs(np.concatenate([tl, tr], -1)).max())
@@ -156,6 +207,7 @@ def test_brute_force(method, m):
     fires = wu.sum(-1) > 0
     assert_basis_ok(xl, fires, 1e-12)
     assert_basis_ok(xr, fires, 1e-12)
+    assert np.all(xl[wu == 0] == 0) and np.all(xr[wu == 0] == 0)
     # Eq. 4, and the basis is an optimal vertex of the box, normalised
     np.testing.assert_allclose((tl * xl).sum(-1), yl, rtol=0, atol=atol)
     np.testing.assert_allclose((tr * xr).sum(-1), yr, rtol=0, atol=atol)
@@ -167,7 +219,6 @@ def test_brute_force(method, m):
 # ------------------------------------------------------------------------------------------
 # edge cases (all M = 6, exactly representable in float32 so both dtypes see the same data)
 
-M_EDGE = 6
 _T = np.array([-1.5, -0.5, 0.25, 0.75, 1.25, 2.0])
 
 EDGE_CASES = {
@@ -180,11 +231,23 @@ EDGE_CASES = {
         [0.25, 0.5, 0.25, 0, 0.5, 0.25],
         [1, 0.75, 0.5, 0.5, 1, 0.5],
     ),
+    "tie_at_optimum": (  # y_l = 0.5 = theta_l of rules 1 and 2 (any weight is optimal there)
+        [0, 0.5, 0.5, 1, 1, 1],
+        [0, 0.5, 0.5, 1, 1, 1],
+        [0, 0.25, 0.5, 0.5, 0, 0],
+        [0.5, 1, 0.75, 1, 0, 0],
+    ),
     "all_consequents_equal": ([0.75] * 6, [1.25] * 6, [0.25, 0, 0.5, 0.25, 0, 1], [1] * 6),
     "point_consequents": (_T, _T, [0.25, 0.5, 0, 0.75, 0.25, 0.5], [1, 0.75, 0.5, 1, 0.5, 1]),
     "lower_equals_upper": (_T, _T + 0.5, [0.25, 0.5, 0, 0.75, 1, 0.5], None),
     "one_rule_fires": (_T, _T + 0.5, [0, 0, 0.25, 0, 0, 0], [0, 0, 0.5, 0, 0, 0]),
     "one_rule_fires_upper_only": (_T, _T + 0.5, [0] * 6, [0, 0, 0, 0.5, 0, 0]),
+    "tiny_next_to_large": (  # y_r = 1: all weight may go to the rule with strength 2**-250
+        [0, 0, 1, 0, 0, 0],
+        [0, 0, 0, 1, 0, 0],
+        [0] * 6,
+        [0, 0, 1, 2.0**-250, 0, 0],
+    ),
     "reversed_order": (_T[::-1], _T[::-1] + 1, [0.5, 0.25, 0, 0.5, 0.75, 0.25], [1] * 6),
     "nothing_fires": (_T, _T + 0.5, [0] * 6, [0] * 6),
 }
@@ -200,19 +263,17 @@ def _edge_arrays():
 
 EDGE = _edge_arrays()
 EDGE_NAMES = list(EDGE_CASES)
-
-
-@functools.cache
-def _edge_results(method, dtype):
-    return run(method, *EDGE, dtype=dtype)
+F32_EDGE = [n for n in EDGE_NAMES if n != "tiny_next_to_large"]  # 2**-250 is 0 in float32
 
 
 @pytest.mark.parametrize("case", EDGE_NAMES)
 @pytest.mark.parametrize("method", EXACT)
 def test_edge_cases_vs_brute_force(method, case, dtype):
+    if dtype == F32 and case not in F32_EDGE:
+        pytest.skip("not representable in float32")
     i = EDGE_NAMES.index(case)
     tl, tr, wl, wu = (a[i : i + 1] for a in EDGE)
-    yl, yr, xl, xr = (o[i : i + 1] for o in _edge_results(method, dtype))
+    yl, yr, xl, xr = (o[i : i + 1] for o in run(method, *EDGE, dtype=dtype))
     rl, rr = brute_force(tl, tr, wl, wu)
     tol = dict(rtol=TOL[dtype]["rtol"], atol=4 * TOL[dtype]["atol"])
     np.testing.assert_allclose(yl, rl, **tol)
@@ -220,59 +281,52 @@ def test_edge_cases_vs_brute_force(method, case, dtype):
     fires = wu.sum(-1) > 0
     assert_basis_ok(xl, fires, tol["atol"])
     assert_basis_ok(xr, fires, tol["atol"])
+    if dtype == F64:
+        assert_optimal_basis(xl[0], tl[0], wl[0], wu[0], maximize=False)
+        assert_optimal_basis(xr[0], tr[0], wl[0], wu[0], maximize=True)
 
 
 def test_edge_case_values_by_hand():
     """A few optima worked out by hand (independent of the brute-force code)."""
     names = EDGE_NAMES
-    rl, rr = brute_force(*EDGE)
-    yl, yr, _, _ = _edge_results("exact", jnp.float64)
-    np.testing.assert_allclose([yl, yr], [rl, rr], atol=1e-12)
-    # one rule fires: its consequents
-    i = names.index("one_rule_fires")
-    assert (yl[i], yr[i]) == pytest.approx((0.25, 0.75))
-    i = names.index("one_rule_fires_upper_only")
-    assert (yl[i], yr[i]) == pytest.approx((0.75, 1.25))
-    # all consequents equal: the interval is the consequent interval
-    i = names.index("all_consequents_equal")
-    assert (yl[i], yr[i]) == pytest.approx((0.75, 1.25))
-    # lower == upper: the type-1 weighted average
-    i = names.index("lower_equals_upper")
-    w = EDGE[2][i]
-    assert yl[i] == pytest.approx(weighted_average(EDGE[0][i], w))
-    assert yr[i] == pytest.approx(weighted_average(EDGE[1][i], w))
-    # all lower zero: y_l is the smallest consequent among firing rules (others drop to 0)
-    i = names.index("all_lower_zero")
-    assert yl[i] == pytest.approx(EDGE[0][i][EDGE[3][i] > 0].min())
-    assert yr[i] == pytest.approx(EDGE[1][i][EDGE[3][i] > 0].max())
+    yl, yr, _, _ = run("exact", *EDGE)
+    tl, tr, wl, wu = EDGE
+
+    def at(name):
+        i = names.index(name)
+        return yl[i], yr[i]
+
+    assert at("one_rule_fires") == pytest.approx((0.25, 0.75))
+    assert at("one_rule_fires_upper_only") == pytest.approx((0.75, 1.25))
+    assert at("all_consequents_equal") == pytest.approx((0.75, 1.25))
+    assert at("tie_at_optimum") == pytest.approx((0.5, 11 / 14))
+    assert at("tiny_next_to_large") == pytest.approx((0.0, 1.0))
+    i = names.index("lower_equals_upper")  # the type-1 weighted average
+    assert at("lower_equals_upper") == pytest.approx(
+        (weighted_average(tl[i], wl[i]), weighted_average(tr[i], wl[i]))
+    )
+    i = names.index("all_lower_zero")  # the extreme consequents among the firing rules
+    assert at("all_lower_zero") == pytest.approx((tl[i][wu[i] > 0].min(), tr[i][wu[i] > 0].max()))
 
 
 @pytest.mark.parametrize("method", METHODS)
 def test_nothing_fires_convention(method, dtype):
     """All upper strengths zero: y_l = y_r = 0, xi = 0, finite gradients."""
     i = EDGE_NAMES.index("nothing_fires")
-    yl, yr, xl, xr = (o[i] for o in _edge_results(method, dtype))
+    yl, yr, xl, xr = (o[i] for o in run(method, *EDGE, dtype=dtype))
     assert yl == 0.0 and yr == 0.0
     assert np.all(xl == 0.0) and np.all(xr == 0.0)
-    args = [jnp.asarray(a[i : i + 1], dtype) for a in EDGE]
-    rev, fwd = _grads(method)(*args)
-    for g in (*rev, *fwd):
-        assert np.all(np.isfinite(np.asarray(g)))
-    # y = theta . xi with xi = 0: no sensitivity to the consequents
-    assert np.all(np.asarray(rev[0]) == 0) and np.all(np.asarray(rev[1]) == 0)
+    g = grads(method, *EDGE)[:, :, :, i]
+    assert np.all(np.isfinite(g))
+    assert np.all(g[:, :, :2] == 0)  # y = theta . xi with xi = 0: no sensitivity to theta
 
 
 @pytest.mark.parametrize("method", METHODS)
 def test_gradients_finite_at_edge_cases(method):
-    args = [jnp.asarray(a) for a in EDGE]
-    rev, fwd = _grads(method)(*args)
-    for name, g in zip(("theta_l", "theta_r", "w_lower", "w_upper") * 2, (*rev, *fwd)):
-        g = np.asarray(g)
-        bad = [EDGE_NAMES[k] for k in np.nonzero(~np.isfinite(g).all(-1))[0]]
-        assert not bad, (name, bad)
-    # reverse and forward mode agree
-    for a, b in zip(rev, fwd, strict=True):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-12)
+    g = grads(method, *EDGE)
+    bad = [EDGE_NAMES[k] for k in np.nonzero(~np.isfinite(g).all(axis=(0, 1, 2, 4)))[0]]
+    assert not bad
+    np.testing.assert_allclose(g[0], g[1], atol=1e-12)  # reverse mode == forward mode
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -297,20 +351,20 @@ def test_scale_invariance_tiny_strengths(method, dtype):
     subnormal range (flushed to zero by XLA:CPU) and the wrong candidate won.
     """
     rng = np.random.default_rng(3)
-    n, m = 32, 5
+    n, m = 32, 6
     tl = rng.normal(size=(n, m)) * 0.01  # small consequents make theta * w underflow first
     tr = tl + rng.uniform(0, 0.01, (n, m))
     wl = rng.uniform(0.1, 1, (n, m)) * (rng.random((n, m)) > 0.3)
     wu = wl + rng.uniform(0.1, 1, (n, m))
     tl, tr, wl, wu = (a.astype(np.dtype(dtype)).astype(np.float64) for a in (tl, tr, wl, wu))
     rl, rr = brute_force(tl, tr, wl, wu)
-    tiny = 1e-36 if dtype == jnp.float32 else 1e-306  # c * w stays a normal number
-    rtol = 1e-5 if dtype == jnp.float32 else 1e-12
+    tiny = 1e-36 if dtype == F32 else 1e-306  # c * w stays a normal number
+    rtol = 1e-5 if dtype == F32 else 1e-12
     for c in (1e6, 1.0, 1e-20, tiny):
         yl, yr, xl, xr = run(method, tl, tr, wl * c, wu * c, dtype=dtype)
         if method in EXACT:
-            np.testing.assert_allclose(yl, rl, rtol=rtol, atol=rtol * 0.01)
-            np.testing.assert_allclose(yr, rr, rtol=rtol, atol=rtol * 0.01)
+            np.testing.assert_allclose(yl, rl, rtol=rtol, atol=rtol * 0.01, err_msg=str(c))
+            np.testing.assert_allclose(yr, rr, rtol=rtol, atol=rtol * 0.01, err_msg=str(c))
         np.testing.assert_allclose(xl.sum(-1), 1.0, rtol=rtol)
         np.testing.assert_allclose(xr.sum(-1), 1.0, rtol=rtol)
 
@@ -321,23 +375,25 @@ def test_scale_invariance_tiny_strengths(method, dtype):
 
 def test_nie_tan_closed_form(dtype):
     rng = np.random.default_rng(11)
-    tl, tr, wl, wu = random_cases(rng, 64, 7)
+    cases = random_cases(rng, 64, 9)
+    tl, tr, wl, wu = (a.astype(np.dtype(dtype)).astype(np.float64) for a in cases)
     wl[0], wu[0] = 0.0, 0.0  # nothing fires
-    wl = wl.astype(np.dtype(dtype)).astype(np.float64)  # same inputs in both precisions
-    wu = wu.astype(np.dtype(dtype)).astype(np.float64)
     yl, yr, xl, xr = run("nie_tan", tl, tr, wl, wu, dtype=dtype)
     s = (wl + wu).sum(-1, keepdims=True)
     ref = np.divide(wl + wu, s, out=np.zeros_like(wl), where=s > 0)
     np.testing.assert_allclose(xl, ref, **TOL[dtype])
     np.testing.assert_allclose(xr, ref, **TOL[dtype])
-    tl32 = tl.astype(np.dtype(dtype)).astype(np.float64)
-    tr32 = tr.astype(np.dtype(dtype)).astype(np.float64)
-    scale = np.abs(np.concatenate([tl, tr], -1)).max()
-    np.testing.assert_allclose(yl, (tl32 * ref).sum(-1), rtol=TOL[dtype]["rtol"], atol=1e-5 * scale)
-    np.testing.assert_allclose(yr, (tr32 * ref).sum(-1), rtol=TOL[dtype]["rtol"], atol=1e-5 * scale)
+    scale = 1 + np.abs(np.concatenate([tl, tr], -1)).max()
+    rtol = TOL[dtype]["rtol"]
+    np.testing.assert_allclose(yl, (tl * ref).sum(-1), rtol=rtol, atol=rtol * scale)
+    np.testing.assert_allclose(yr, (tr * ref).sum(-1), rtol=rtol, atol=rtol * scale)
 
 
 def test_weighted_average_basis(dtype):
+    """Each rule base (last axis) is normalised on its own.
+
+    Regression: the sum ran over all axes, so a batch (N, M) was normalised as one block.
+    """
     w = np.array([[0.5, 0.0, 1.5, 2.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.25, 0.0]])
     xi = np.asarray(weighted_average_basis(jnp.asarray(w, dtype)), np.float64)
     np.testing.assert_allclose(xi, [[0.125, 0, 0.375, 0.5], [0, 0, 0, 0], [0, 0, 1, 0]])
@@ -349,13 +405,13 @@ def test_weighted_average_basis(dtype):
 # float32 vs float64
 
 
-@pytest.mark.parametrize("m", [3, 9])
+@pytest.mark.parametrize("m", [6, 9])
 @pytest.mark.parametrize("method", METHODS)
 def test_float32_matches_float64(method, m):
     rng = np.random.default_rng(20 + m)
     tl, tr, wl, wu = (a.astype(np.float32).astype(np.float64) for a in random_cases(rng, 64, m))
-    lo = run(method, tl, tr, wl, wu, dtype=jnp.float32)
-    hi = run(method, tl, tr, wl, wu, dtype=jnp.float64)
+    lo = run(method, tl, tr, wl, wu, dtype=F32)
+    hi = run(method, tl, tr, wl, wu, dtype=F64)
     scale = 1 + np.abs(np.concatenate([tl, tr], -1)).max(-1)
     for k in (0, 1):  # y_l, y_r: 1e-5 relative to the consequent scale
         np.testing.assert_array_less(np.abs(lo[k] - hi[k]), 1e-5 * scale)
@@ -365,32 +421,52 @@ def test_float32_matches_float64(method, m):
 # gradients (float64) against central differences, away from ties
 
 
-def _smooth_case(rng, m):
+def smooth_cases(rng, n, m):
     """Distinct, well separated consequents and strictly positive strengths and FOUs."""
-    tl = np.sort(rng.permutation(m) + rng.uniform(-0.2, 0.2, m))
-    tl = rng.permutation(tl)
-    tr = tl + rng.uniform(0.3, 1.0, m)
-    wl = rng.uniform(0.2, 1.0, m)
-    wu = wl + rng.uniform(0.2, 1.0, m)
+    tl = np.stack([rng.permutation(m) + rng.uniform(-0.2, 0.2, m) for _ in range(n)])
+    tr = tl + rng.uniform(0.3, 1.0, (n, m))
+    wl = rng.uniform(0.2, 1.0, (n, m))
+    wu = wl + rng.uniform(0.2, 1.0, (n, m))
     return tl, tr, wl, wu
 
 
-def _switch_margin(tl, tr, wl, wu):
-    """Distance of every consequent from the optimum: > 0 means no tie at the solution."""
-    rl, rr = brute_force(tl[None], tr[None], wl[None], wu[None])
-    return min(np.abs(tl - rl[0]).min(), np.abs(tr - rr[0]).min())
+def central_differences(method, args, h=1e-6):
+    """d(y_l, y_r)/d(inputs) as (2 outputs, 4 inputs, N, M) by central differences."""
+    args = [np.asarray(a, np.float64) for a in args]
+    n, m = args[0].shape
+    rows = [[], [], [], []]
+    for k in range(4):
+        for j in range(m):
+            for s in (h, -h):
+                for a in range(4):
+                    x = args[a].copy()
+                    if a == k:
+                        x[:, j] += s
+                    rows[a].append(x)
+    yl, yr, _, _ = run(method, *(np.concatenate(r) for r in rows))
+    y = np.stack([yl, yr]).reshape(2, 4, m, 2, n)
+    d = (y[:, :, :, 0] - y[:, :, :, 1]) / (2 * h)  # (2, 4, M, N)
+    return d.transpose(0, 1, 3, 2)
 
 
-@pytest.mark.parametrize("m", [1, 3, 9])
 @pytest.mark.parametrize("method", METHODS)
-def test_check_grads(method, m):
-    f = jax.jit(functools.partial(type_reduce, method=method))
-    rng = np.random.default_rng(100 + m)
-    for _ in range(3):
-        args = _smooth_case(rng, m)
-        if m > 1:
-            assert _switch_margin(*args) > 0.05
-        check_grads(f, tuple(jnp.asarray(a) for a in args), order=1, modes=("rev", "fwd"))
+def test_gradients_vs_central_differences(method):
+    rng = np.random.default_rng(100)
+    args = smooth_cases(rng, 6, 9)
+    rl, rr = brute_force(*args)  # stay away from switches: no consequent near the optimum
+    assert np.abs(args[0] - rl[:, None]).min() > 0.01 and np.abs(args[1] - rr[:, None]).min() > 0.01
+    g = grads(method, *args)
+    fd = central_differences(method, args)
+    np.testing.assert_allclose(g[0], fd, atol=1e-7)
+    np.testing.assert_allclose(g[1], fd, atol=1e-7)
+
+
+def test_check_grads_exact():
+    """jax.test_util.check_grads (order 1, fwd and rev) on the default method."""
+    f = jax.jit(type_reduce)
+    rng = np.random.default_rng(101)
+    args = tuple(jnp.asarray(a[0]) for a in smooth_cases(rng, 1, 9))
+    check_grads(f, args, order=1, modes=("rev", "fwd"))
 
 
 @pytest.mark.parametrize("method", EXACT)
@@ -399,126 +475,115 @@ def test_gradient_values(method):
     d y_l / d theta_l = xi_l and d y_l / d w_i = (theta_l_i - y_l) / sum(W) for the bound in use.
     """
     rng = np.random.default_rng(5)
-    args = [np.stack(c) for c in zip(*(_smooth_case(rng, 7) for _ in range(8)), strict=True)]
-    tl, tr, wl, wu = args
-    yl, yr, xl, xr = run(method, *args)
-
-    def dl(tl, tr, wl, wu):
-        return type_reduce(tl, tr, wl, wu, method)[0]
-
-    def dr(tl, tr, wl, wu):
-        return type_reduce(tl, tr, wl, wu, method)[1]
-
-    gl = [np.asarray(g) for g in jax.vmap(jax.grad(dl, argnums=(0, 1, 2, 3)))(*args)]
-    gr = [np.asarray(g) for g in jax.vmap(jax.grad(dr, argnums=(0, 1, 2, 3)))(*args)]
-    np.testing.assert_allclose(gl[0], xl, atol=1e-12)
-    np.testing.assert_allclose(gr[1], xr, atol=1e-12)
-    assert np.all(gl[1] == 0) and np.all(gr[0] == 0)
+    tl, tr, wl, wu = smooth_cases(rng, 8, 9)
+    yl, yr, xl, xr = run(method, tl, tr, wl, wu)
+    g = grads(method, tl, tr, wl, wu)[0]  # reverse mode: (output, input, N, M)
+    np.testing.assert_allclose(g[0, 0], xl, atol=1e-12)
+    np.testing.assert_allclose(g[1, 1], xr, atol=1e-12)
+    assert np.all(g[0, 1] == 0) and np.all(g[1, 0] == 0)
     # y_l: upper strength where theta_l < y_l, lower elsewhere (no ties in these cases)
-    up_l = tl < yl[:, None]
-    Wl = np.where(up_l, wu, wl)
-    d = (tl - yl[:, None]) / Wl.sum(-1, keepdims=True)
-    np.testing.assert_allclose(gl[3], np.where(up_l, d, 0), atol=1e-12)
-    np.testing.assert_allclose(gl[2], np.where(up_l, 0, d), atol=1e-12)
+    up = tl < yl[:, None]
+    d = (tl - yl[:, None]) / np.where(up, wu, wl).sum(-1, keepdims=True)
+    np.testing.assert_allclose(g[0, 3], np.where(up, d, 0), atol=1e-12)
+    np.testing.assert_allclose(g[0, 2], np.where(up, 0, d), atol=1e-12)
     # y_r: upper strength where theta_r > y_r
-    up_r = tr > yr[:, None]
-    Wr = np.where(up_r, wu, wl)
-    d = (tr - yr[:, None]) / Wr.sum(-1, keepdims=True)
-    np.testing.assert_allclose(gr[3], np.where(up_r, d, 0), atol=1e-12)
-    np.testing.assert_allclose(gr[2], np.where(up_r, 0, d), atol=1e-12)
+    up = tr > yr[:, None]
+    d = (tr - yr[:, None]) / np.where(up, wu, wl).sum(-1, keepdims=True)
+    np.testing.assert_allclose(g[1, 3], np.where(up, d, 0), atol=1e-12)
+    np.testing.assert_allclose(g[1, 2], np.where(up, 0, d), atol=1e-12)
 
 
 # ------------------------------------------------------------------------------------------
 # properties (hypothesis). Rule bases of 1..8 rules are padded to 8 with rules that do not
-# fire, so each method compiles once; padding must get zero basis weight.
+# fire, so nothing recompiles; the padding must get zero basis weight.
 
 M_PAD = 8
 HYP = settings(max_examples=60, deadline=None)
 
-_val = st.floats(-10, 10, allow_nan=False, allow_infinity=False, width=64)
-_unit = st.floats(0, 1, allow_nan=False, allow_infinity=False, width=64)
+_val = st.floats(-10, 10, allow_nan=False, allow_infinity=False)
+_unit = st.floats(0, 1, allow_nan=False, allow_infinity=False)
+
+
+def _vec(elements):
+    return st.lists(elements, min_size=M_PAD, max_size=M_PAD).map(np.array)
 
 
 @st.composite
 def rule_bases(draw, fou=True):
     m = draw(st.integers(1, M_PAD))
-    tl = np.array(draw(st.lists(_val, min_size=M_PAD, max_size=M_PAD)))
-    gap = np.array(draw(st.lists(st.floats(0, 5), min_size=M_PAD, max_size=M_PAD)))
-    wl = np.array(draw(st.lists(_unit, min_size=M_PAD, max_size=M_PAD)))
-    if fou:
-        wu = wl + np.array(draw(st.lists(_unit, min_size=M_PAD, max_size=M_PAD)))
-    else:
-        wu = wl.copy()
+    tl = draw(_vec(_val))
+    tr = tl + draw(_vec(st.floats(0, 5)))
+    wl = draw(_vec(_unit))
+    wu = wl + draw(_vec(_unit)) if fou else wl.copy()
     active = np.arange(M_PAD) < m
     wl, wu = np.where(active, wl, 0.0), np.where(active, wu, 0.0)
-    # XLA:CPU flushes subnormals: treat them as zero in the reference too
+    # XLA:CPU flushes subnormals to zero: treat them as zero in the reference too
     tiny = np.finfo(np.float64).tiny
-    wl, wu = np.where(wl < tiny, 0.0, wl), np.where(wu < tiny, 0.0, wu)
-    return tl, tl + gap, wl, wu
+    return tl, tr, np.where(wl < tiny, 0.0, wl), np.where(wu < tiny, 0.0, wu)
 
 
 def _scale(tl, tr):
     return 1.0 + np.abs(np.concatenate([tl, tr])).max()
 
 
-@pytest.mark.parametrize("method", EXACT)
 @HYP
 @given(case=rule_bases())
-def test_prop_interval_and_bounds(method, case):
+def test_prop_interval_bounds_optimal(case):
     tl, tr, wl, wu = case
-    yl, yr, xl, xr = run(method, tl, tr, wl, wu)
-    eps = 1e-12 * _scale(tl, tr)
-    assert yl <= yr + eps
-    fires = wu > 0
-    if fires.any():
-        # bounds over the rules that fire (hence also over all rules)
-        assert tl[fires].min() - eps <= yl and yr <= tr[fires].max() + eps
-        np.testing.assert_allclose([xl.sum(), xr.sum()], 1.0, atol=1e-12)
-    else:
-        assert yl == 0 and yr == 0
-    assert np.all(xl[~fires] == 0) and np.all(xr[~fires] == 0)
-    assert np.all(xl >= 0) and np.all(xr >= 0)
-    # Eq. 4
-    assert abs(yl - tl @ xl) <= eps and abs(yr - tr @ xr) <= eps
-    # optimal: matches brute force
     rl, rr = brute_force(tl[None], tr[None], wl[None], wu[None])
-    assert abs(yl - rl[0]) <= eps and abs(yr - rr[0]) <= eps
+    eps = 1e-12 * _scale(tl, tr)
+    fires = wu > 0
+    for method in METHODS:
+        yl, yr, xl, xr = (o[0] for o in run(method, tl, tr, wl, wu))
+        assert yl <= yr + eps, method
+        if fires.any():  # bounds over the rules that fire (hence also over all rules)
+            assert tl[fires].min() - eps <= yl and yr <= tr[fires].max() + eps, method
+            np.testing.assert_allclose([xl.sum(), xr.sum()], 1.0, atol=1e-12, err_msg=method)
+        else:
+            assert yl == 0 and yr == 0, method
+        assert np.all(xl[~fires] == 0) and np.all(xr[~fires] == 0), method
+        assert np.all(xl >= 0) and np.all(xr >= 0), method
+        assert abs(yl - tl @ xl) <= eps and abs(yr - tr @ xr) <= eps, method  # Eq. 4
+        if method in EXACT:
+            assert abs(yl - rl[0]) <= eps and abs(yr - rr[0]) <= eps, method
+        else:  # Nie-Tan lies inside the exact interval
+            assert rl[0] - eps <= yl and yr <= rr[0] + eps, method
 
 
-@pytest.mark.parametrize("method", METHODS)
 @HYP
 @given(case=rule_bases(fou=False))
-def test_prop_zero_fou_is_type1(method, case):
+def test_prop_zero_fou_is_type1(case):
     tl, tr, w, _ = case
     assume(w.sum() > 0)
-    yl, yr, xl, xr = run(method, tl, tr, w, w)
     eps = 1e-12 * _scale(tl, tr)
     xi = w / w.sum()
-    np.testing.assert_allclose(xl, xi, atol=1e-12)
-    np.testing.assert_allclose(xr, xi, atol=1e-12)
-    assert abs(yl - weighted_average(tl, w)) <= eps
-    assert abs(yr - weighted_average(tr, w)) <= eps
+    for method in METHODS:
+        yl, yr, xl, xr = (o[0] for o in run(method, tl, tr, w, w))
+        np.testing.assert_allclose(xl, xi, atol=1e-12, err_msg=method)
+        np.testing.assert_allclose(xr, xi, atol=1e-12, err_msg=method)
+        assert abs(yl - weighted_average(tl, w)) <= eps, method
+        assert abs(yr - weighted_average(tr, w)) <= eps, method
 
 
-@pytest.mark.parametrize("method", METHODS)
 @HYP
 @given(case=rule_bases(), perm=st.permutations(range(M_PAD)))
-def test_prop_permutation(method, case, perm):
+def test_prop_permutation(case, perm):
     tl, tr, wl, wu = case
     perm = np.asarray(perm)
-    yl, yr, xl, xr = run(method, tl, tr, wl, wu)
-    pl, pr, pxl, pxr = run(method, tl[perm], tr[perm], wl[perm], wu[perm])
-    eps = 1e-12 * _scale(tl, tr)
-    assert abs(pl - yl) <= eps and abs(pr - yr) <= eps
-    # the basis is equivariant wherever the optimal vertex is unique; with ties (a consequent
-    # equal to y) any optimal vertex is acceptable
     inv = np.argsort(perm)
-    if method != "nie_tan":
+    eps = 1e-12 * _scale(tl, tr)
+    for method in METHODS:
+        yl, yr, xl, xr = (o[0] for o in run(method, tl, tr, wl, wu))
+        pl, pr, pxl, pxr = (o[0] for o in run(method, tl[perm], tr[perm], wl[perm], wu[perm]))
+        assert abs(pl - yl) <= eps and abs(pr - yr) <= eps, method
+        if method == "nie_tan":
+            np.testing.assert_allclose(pxl[inv], xl, atol=1e-12)
+            np.testing.assert_allclose(pxr[inv], xr, atol=1e-12)
+            continue
+        # equivariant wherever the optimal vertex is unique; with a tie at the optimum (a
+        # consequent equal to y) any optimal vertex will do
         for xi, p_xi, th, mx in ((xl, pxl, tl, False), (xr, pxr, tr, True)):
             cands = optimal_bases(th, wl, wu, mx, 1e-9 * _scale(tl, tr))
-            assert np.abs(cands - p_xi[inv]).max(-1).min() <= 1e-9
+            assert np.abs(cands - p_xi[inv]).max(-1).min() <= 1e-9, method
             if np.ptp(cands, axis=0).max() <= 1e-12:
-                np.testing.assert_allclose(p_xi[inv], xi, atol=1e-9)
-    else:
-        np.testing.assert_allclose(pxl[inv], xl, atol=1e-12)
-        np.testing.assert_allclose(pxr[inv], xr, atol=1e-12)
+                np.testing.assert_allclose(p_xi[inv], xi, atol=1e-9, err_msg=method)

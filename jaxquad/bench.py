@@ -1,0 +1,155 @@
+"""``jaxquad bench``: closed-loop throughput (env-steps/s), compile time and peak RSS.
+
+One *env-step* is one closed-loop step of one quadrotor: one controller evaluation (PTCM: 7
+IT2 adaptive fuzzy systems and 18 reaching-law estimators, i.e. 25 exact Karnik-Mendel type
+reductions, 3 + 9-rule bases; CMTC: the type-1 counterparts and super-twisting), Eq. 10 and
+the command filter, one RK4 step of the plant (4 evaluations of Eq. 6 with the time-varying
+parameters and disturbances), and the in-scan metrics update. The batch is a set of gain
+sets (slopes lambda scaled by up to +-5 %) on the paper scenario, vmapped and sharded over the
+batch axis across ``jax.devices()``. Compile and run are timed separately
+(``jit(...).lower(...).compile()``); run times are medians over ``repeats``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["bench_one", "run", "main_devices"]
+
+
+def _peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _setup(controller: str, dtype):
+    from jaxquad.config import load_config
+    from jaxquad.simulate import build
+
+    cfg = load_config(None, {"sim.dtype": "float64" if dtype == jnp.float64 else "float32"})
+    ctrl, params = build(controller, cfg)
+    return ctrl, params, cfg.scenario()
+
+
+def bench_one(
+    controller="ptcm", batch=1024, steps=200, dtype=jnp.float32, repeats=3, chunk=None, dt=1e-3
+) -> dict:
+    """Time one configuration; ``chunk`` splits the batch into sequential jitted chunks."""
+    from jaxquad.sim import SimConfig, rollout
+
+    ctrl, params, sc = _setup(controller, dtype)
+    cfg = SimConfig(dt=dt, duration=steps * dt, windows=((0.0, steps * dt),), decimate=0)
+    chunk = min(chunk or batch, batch)
+    n_dev = len(jax.devices())
+    chunk = max(n_dev, chunk - chunk % n_dev)
+    scale = 1 + 0.05 * jnp.linspace(-1, 1, batch, dtype=dtype)
+
+    def one(s):
+        p = params._replace(gains=params.gains._replace(lam=params.gains.lam * s))
+        m, _ = rollout(ctrl, p, sc, cfg)
+        return m["rmse"][0], m["diverged"]
+
+    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("batch",))
+    shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+    fn = jax.jit(jax.vmap(one), in_shardings=shard, out_shardings=shard)
+    x = jax.device_put(scale[:chunk], shard)
+    t0 = time.perf_counter()
+    compiled = fn.lower(x).compile()
+    compile_s = time.perf_counter() - t0
+    padded = jnp.pad(scale, (0, -batch % chunk), constant_values=1.0)
+    chunks = [jax.device_put(padded[i : i + chunk], shard) for i in range(0, len(padded), chunk)]
+    jax.block_until_ready(compiled(chunks[0]))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        outs = [compiled(c) for c in chunks]
+        jax.block_until_ready(outs)
+        times.append(time.perf_counter() - t0)
+    run_s = statistics.median(times)
+    return dict(
+        controller=controller,
+        batch=batch,
+        chunk=chunk,
+        steps=steps,
+        dtype=jnp.dtype(dtype).name,
+        devices=n_dev,
+        compile_s=round(compile_s, 2),
+        run_s=round(run_s, 4),
+        env_steps_per_s=batch * steps / run_s,
+        peak_rss_mib=round(_peak_rss_mib(), 1),
+    )
+
+
+def _table(rows: list[dict]) -> str:
+    head = (
+        f"{'ctrl':5} {'dtype':7} {'dev':>3} {'batch':>6} {'chunk':>6} {'steps':>5} "
+        f"{'compile s':>9} {'run s':>8} {'M env-steps/s':>13} {'peak RSS MiB':>12}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(
+            f"{r['controller']:5} {r['dtype']:7} {r['devices']:>3} {r['batch']:>6} "
+            f"{r['chunk']:>6} {r['steps']:>5} {r['compile_s']:>9.2f} {r['run_s']:>8.3f} "
+            f"{r['env_steps_per_s'] / 1e6:>13.3f} {r['peak_rss_mib']:>12.0f}"
+        )
+    return "\n".join(lines)
+
+
+def run(controllers, batches, chunks, dtypes, steps, repeats) -> list[dict]:
+    rows = []
+    for c in controllers:
+        for dt in dtypes:
+            for b in batches:
+                for ch in chunks or [None]:
+                    if ch is not None and ch > b:
+                        continue
+                    r = bench_one(c, b, steps, dt, repeats, ch)
+                    print(_table([r]).splitlines()[-1], flush=True)
+                    rows.append(r)
+    return rows
+
+
+def main_devices(args) -> list[dict]:
+    """Run the bench once per requested device count (each in a subprocess with the XLA
+    host-device flag, since the device count is fixed when JAX starts)."""
+    rows = []
+    for n in args.devices:
+        env = dict(os.environ)
+        if jax.default_backend() == "cpu":
+            env["XLA_FLAGS"] = (
+                env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}"
+            ).strip()
+        cmd = [sys.executable, "-m", "jaxquad.bench", json.dumps(vars(args) | {"devices": [n]})]
+        out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+        if out.returncode != 0:
+            raise RuntimeError(
+                out.stderr.strip().splitlines()[-1] if out.stderr else "bench failed"
+            )
+        rows.extend(json.loads(out.stdout.strip().splitlines()[-1]))
+    return rows
+
+
+def header() -> str:
+    return (
+        f"jaxquad bench on {platform.machine()} {os.cpu_count()} cores, JAX {jax.__version__}, "
+        f"backend {jax.default_backend()}\n" + __doc__.split("\n\n")[1].replace("\n", " ")
+    )
+
+
+if __name__ == "__main__":  # worker: one device count, rows as JSON on the last line
+    a = json.loads(sys.argv[1])
+    if "float64" in a["dtypes"]:
+        jax.config.update("jax_enable_x64", True)
+    dts = [jnp.float64 if d == "float64" else jnp.float32 for d in a["dtypes"]]
+    res = run(a["controllers"], a["batches"], a["chunks"], dts, a["steps"], a["repeats"])
+    print(json.dumps(res))
