@@ -1,0 +1,207 @@
+"""Families of disturbance scenarios drawn from a seed: D(t), d1/d4, mass/inertia, X(0), noise.
+
+A :class:`DisturbanceFamily` holds static Python floats (ranges); :func:`sample_scenario` turns
+one ``jax.random`` key and a base :class:`~jaxquad.scenario.Scenario` into one realisation
+with the same tree structure for every key (slot counts fixed by the family), so realisations
+can be vmapped. Seed ``k`` always gives ``jax.random.key(k)`` (:func:`keys_from_seeds`) and each
+component draws from ``fold_in(key, tag)`` with its own fixed tag, so a realisation depends on
+the seed only, never on the batch it is drawn in.
+
+Every distribution (``U(a, b)`` uniform, independent across slots and components):
+
+* turbulence, ``K = n_sines`` sinusoids ``sum_k a_k sin(w_k t + p_k)``: band edges
+  ``e = geomspace(*turb_band, K + 1)`` (rad/s); ``w_k = exp(U(log e_k, log e_k+1))``;
+  ``p_k ~ U(0, 2 pi)``; RMS scale ``sigma ~ U(*turb_sigma)``; amplitudes from the Dryden form
+  ``S(w) = (2 tau / pi) / (1 + (tau w)^2)`` (unit variance, ``tau = turb_tau`` s, i.e. L/V),
+  ``a_k = sigma sqrt(2 S(w_k) (e_k+1 - e_k))``, then all scaled by
+  ``min(1, turb_max / sum_k a_k)``, so ``|turbulence| <= turb_max``;
+* ``G = n_gusts`` 1-cosine gusts, stratified over the horizon ``H``: gust ``j`` lives in slot
+  ``[j H / G, (j + 1) H / G)``, duration ``T_j ~ U(*gust_dur)`` (``<= H / G``), onset
+  ``t0_j ~ U(j H / G, (j + 1) H / G - T_j)``, peak ``|A_j| ~ U(*gust_amp)`` with a random sign
+  (+/- with probability 1/2). Gusts never overlap, so ``|gusts| <= gust_amp[1]`` and
+  ``|D(t)| <= d_bound = turb_max + gust_amp[1]`` (1.5 with the defaults, as the paper default);
+* d1, d4 sinusoids (independently): amplitude ``U(*d14_amp)``, frequency ``U(*d14_freq)``
+  rad/s, phase ``U(*d14_phase)``; the damping terms of d2..d4 are kept from the base;
+* mass / inertia variation ``p + amp sin(freq t + phase)``: ``dm_amp ~ U(*dm_amp)`` kg,
+  ``dI_amp ~ U(*dIxy_amp)`` for Ix and Iy (independently), ``U(*dIz_amp)`` for Iz, one
+  ``freq ~ U(*var_freq)`` rad/s and ``phase ~ U(*var_phase)`` shared by all four. The bounds
+  are checked against the base (:func:`check_family`): ``m - dm_amp[1] > 0`` and likewise for
+  the inertias, so the true mass and inertias stay positive;
+* initial state: ``z, x, y`` of ``x0`` plus ``U(-x0_pos, x0_pos)`` m, ``phi, theta, psi`` plus
+  ``U(-x0_ang, x0_ang)`` rad; rates unchanged;
+* measurement noise: ``noise_std`` is ``noise_pos`` (z, x, y), ``noise_ang`` (phi, theta, psi),
+  ``noise_vel``, ``noise_rate`` for the rates (static, not random); ``noise_key`` is the key
+  data of ``fold_in(key, 6)``. Noise only acts under ``SimConfig(noise=True)``.
+
+``DisturbanceFamily(deterministic=True)`` is the paper member: the base's D(t), d1/d4,
+variation and X(0) are kept for every key (with the default zero noise the result *is* the
+base, e.g. :func:`~jaxquad.scenario.paper_scenario` exactly).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from jaxquad.disturbance import Disturbance, Variation
+from jaxquad.scenario import Scenario
+
+__all__ = ["DisturbanceFamily", "sample_scenario", "keys_from_seeds", "check_family", "dryden"]
+
+TWO_PI = 2 * math.pi
+_TURB, _GUST, _D14, _VAR, _X0, _NOISE = range(1, 7)  # fold_in tags, one per component
+
+
+@dataclasses.dataclass(frozen=True)
+class DisturbanceFamily:
+    """Ranges of a scenario family (static, hashable). Pairs are ``(low, high)`` of U(low, high)."""
+
+    deterministic: bool = False
+    horizon: float = 80.0  # s, H: the gusts are spread over [0, H)
+    n_sines: int = 8  # K, turbulence sinusoids
+    turb_band: tuple[float, float] = (0.1, 10.0)  # rad/s
+    turb_tau: float = 1.0  # s, Dryden time scale L/V
+    turb_sigma: tuple[float, float] = (0.1, 0.3)
+    turb_max: float = 0.9  # bound on sum_k a_k
+    n_gusts: int = 4  # G
+    gust_amp: tuple[float, float] = (0.2, 0.6)  # |peak|
+    gust_dur: tuple[float, float] = (1.0, 4.0)  # s
+    d14_amp: tuple[float, float] = (1.0, 2.0)
+    d14_freq: tuple[float, float] = (0.25, 1.0)  # rad/s
+    d14_phase: tuple[float, float] = (0.0, TWO_PI)
+    dm_amp: tuple[float, float] = (0.6, 1.8)  # kg
+    dIxy_amp: tuple[float, float] = (0.35e-2, 1.05e-2)  # kg m^2
+    dIz_amp: tuple[float, float] = (0.5e-2, 1.5e-2)  # kg m^2
+    var_freq: tuple[float, float] = (0.5, 2.0)  # rad/s
+    var_phase: tuple[float, float] = (0.0, TWO_PI)
+    x0_pos: float = 0.0  # m
+    x0_ang: float = 0.0  # rad
+    noise_pos: float = 0.0  # m
+    noise_ang: float = 0.0  # rad
+    noise_vel: float = 0.0  # m/s
+    noise_rate: float = 0.0  # rad/s
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, tuple) and not (len(v) == 2 and v[0] <= v[1]):
+                raise ValueError(f"DisturbanceFamily.{f.name} must be (low, high), low <= high")
+            if isinstance(v, float | int) and not isinstance(v, bool) and v < 0:
+                raise ValueError(f"DisturbanceFamily.{f.name} must be >= 0, got {v}")
+        if not 0 < self.turb_band[0] <= self.turb_band[1]:
+            raise ValueError("DisturbanceFamily.turb_band must satisfy 0 < low <= high")
+        if self.gust_dur[0] <= 0 or (self.n_gusts and self.gust_dur[1] > self.horizon / self.n_gusts):
+            raise ValueError("DisturbanceFamily.gust_dur must lie in (0, horizon / n_gusts]")
+        if self.x0_ang >= math.pi / 2:
+            raise ValueError("DisturbanceFamily.x0_ang must be < pi / 2")
+
+    @property
+    def d_bound(self) -> float:
+        """Bound on ``|D(t)|`` of every realisation: ``turb_max + gust_amp[1]``."""
+        return self.turb_max + (self.gust_amp[1] if self.n_gusts else 0.0)
+
+    @property
+    def has_noise(self) -> bool:
+        return any((self.noise_pos, self.noise_ang, self.noise_vel, self.noise_rate))
+
+
+def dryden(w, tau):
+    """Unit-variance one-sided Dryden spectrum ``S(w) = (2 tau / pi) / (1 + (tau w)^2)``."""
+    return (2 * tau / math.pi) / (1 + (tau * w) ** 2)
+
+
+def keys_from_seeds(seeds) -> Array:
+    """Typed keys ``jax.random.key(seed)`` per seed (int array (N,), 0 <= seed < 2^31)."""
+    return jax.vmap(jax.random.key)(jnp.asarray(seeds, jnp.int32))
+
+
+def check_family(family: DisturbanceFamily, base: Scenario) -> None:
+    """Raise ``ValueError`` if the family's variations could make mass or inertia <= 0."""
+    p = base.plant
+    for name, nominal, hi in [
+        ("dm_amp", p.m, family.dm_amp[1]),
+        ("dIxy_amp", min(float(p.Ix), float(p.Iy)), family.dIxy_amp[1]),
+        ("dIz_amp", p.Iz, family.dIz_amp[1]),
+    ]:
+        if not family.deterministic and hi >= float(nominal):
+            raise ValueError(f"DisturbanceFamily.{name} high {hi} >= nominal {float(nominal)}")
+
+
+def _u(key, lohi, shape, dtype):
+    return jax.random.uniform(key, shape, dtype, lohi[0], lohi[1])
+
+
+def _turbulence(key, f: DisturbanceFamily, dtype):
+    k_sig, k_w, k_p = jax.random.split(key, 3)
+    edges = np.geomspace(*f.turb_band, f.n_sines + 1)
+    log_w = jax.random.uniform(
+        k_w, (f.n_sines,), dtype, np.log(edges[:-1]).astype(dtype), np.log(edges[1:]).astype(dtype)
+    )
+    w = jnp.exp(log_w)
+    sigma = _u(k_sig, f.turb_sigma, (), dtype)
+    amp = sigma * jnp.sqrt(2 * dryden(w, f.turb_tau) * jnp.asarray(np.diff(edges), dtype))
+    amp = amp * jnp.minimum(1.0, f.turb_max / jnp.maximum(jnp.sum(amp), f.turb_max))
+    return amp, w, _u(k_p, (0.0, TWO_PI), (f.n_sines,), dtype)
+
+
+def _gusts(key, f: DisturbanceFamily, dtype):
+    k_d, k_t, k_a, k_s = jax.random.split(key, 4)
+    slot = f.horizon / f.n_gusts if f.n_gusts else f.horizon
+    dur = _u(k_d, f.gust_dur, (f.n_gusts,), dtype)
+    start = jnp.arange(f.n_gusts, dtype=dtype) * slot
+    t0 = start + jax.random.uniform(k_t, (f.n_gusts,), dtype) * (slot - dur)
+    sign = jnp.where(jax.random.bernoulli(k_s, 0.5, (f.n_gusts,)), 1.0, -1.0).astype(dtype)
+    return t0, dur, sign * _u(k_a, f.gust_amp, (f.n_gusts,), dtype)
+
+
+def sample_scenario(key: Array, base: Scenario, family: DisturbanceFamily) -> Scenario:
+    """One realisation of ``family`` around ``base`` (typed key; dtype of ``base.x0``).
+
+    Plant, reference and damping terms come from ``base``; D(t) has ``family.n_sines``
+    sinusoid and ``family.n_gusts`` gust slots. Distributions: see the module docstring.
+    """
+    dtype = base.x0.dtype
+    noise_std = jnp.asarray(
+        [family.noise_pos, *[family.noise_ang] * 3, family.noise_pos, family.noise_pos]
+        + [family.noise_vel, *[family.noise_rate] * 3, family.noise_vel, family.noise_vel],
+        dtype,
+    )
+    noise_key = jax.random.key_data(jax.random.fold_in(key, _NOISE))
+    if family.deterministic:
+        return base._replace(noise_std=noise_std, noise_key=noise_key) if family.has_noise else base
+    k = lambda tag: jax.random.fold_in(key, tag)  # noqa: E731
+    amp, w, phase = _turbulence(k(_TURB), family, dtype)
+    t0, dur, gamp = _gusts(k(_GUST), family, dtype)
+    kd = jax.random.split(k(_D14), 3)
+    dist = Disturbance(
+        sin_amp=amp,
+        sin_freq=w,
+        sin_phase=phase,
+        gust_t0=t0,
+        gust_dur=dur,
+        gust_amp=gamp,
+        d14_amp=_u(kd[0], family.d14_amp, (2,), dtype),
+        d14_freq=_u(kd[1], family.d14_freq, (2,), dtype),
+        d14_phase=_u(kd[2], family.d14_phase, (2,), dtype),
+        damping=base.disturbance.damping,
+    )
+    kv = jax.random.split(k(_VAR), 5)
+    var = Variation(
+        dm_amp=_u(kv[0], family.dm_amp, (), dtype),
+        dI_amp=jnp.concatenate(
+            [_u(kv[1], family.dIxy_amp, (2,), dtype), _u(kv[2], family.dIz_amp, (1,), dtype)]
+        ),
+        freq=_u(kv[3], family.var_freq, (), dtype),
+        phase=_u(kv[4], family.var_phase, (), dtype),
+    )
+    r = jnp.asarray([family.x0_pos, *[family.x0_ang] * 3, family.x0_pos, family.x0_pos], dtype)
+    dx = jax.random.uniform(k(_X0), (6,), dtype, -1.0, 1.0) * r
+    x0 = base.x0.at[:6].add(dx)
+    return base._replace(
+        variation=var, disturbance=dist, x0=x0, noise_std=noise_std, noise_key=noise_key
+    )

@@ -1,0 +1,201 @@
+"""Closed-loop rollouts (``jaxquad.sim.rollout``): tracking, numerical health, dtype agreement,
+divergence as data, and the in-scan metrics against a NumPy recomputation.
+
+Each (controller, dtype, SimConfig) is jitted once in a module-scoped cache; scenarios and
+parameter pytrees are traced arguments, so e.g. the calm and the disturbed scenario, or absurd
+gains, reuse one compiled rollout.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxquad.control.cmtc import CMTCParams, cmtc
+from jaxquad.control.params import cmtc_gains, default_design, ptcm_gains
+from jaxquad.control.ptcm import PTCMParams, ptcm
+from jaxquad.scenario import paper_scenario
+from jaxquad.sim import SimConfig, rollout
+
+POS = [0, 4, 5]  # z, x, y in the Eq. 8 order
+LONG = SimConfig(duration=80.0, windows=((0.0, 80.0), (10.0, 80.0)), decimate=100)
+SHORT = SimConfig(duration=10.0, windows=((0.0, 10.0), (5.0, 10.0), (8.0, 10.0)))
+METRIC_KEYS = ("rmse", "max_abs", "chattering", "effort", "saturated_steps", "samples")
+
+
+def controller(name, form="standard"):
+    return ptcm() if name == "ptcm" else cmtc(form)
+
+
+def params_for(name, dtype):
+    if name == "ptcm":
+        return PTCMParams(ptcm_gains(dtype), default_design(dtype))
+    return CMTCParams(cmtc_gains(dtype), default_design(dtype))
+
+
+def calm(sc):
+    """The scenario with every disturbance and parameter variation switched off."""
+    zero = lambda tree: jax.tree.map(jnp.zeros_like, tree)  # noqa: E731
+    return sc._replace(disturbance=zero(sc.disturbance), variation=zero(sc.variation))
+
+
+@pytest.fixture(scope="module")
+def compiled():
+    """compiled(name, cfg, form) -> a jitted ``(params, scenario) -> (metrics, traj)``."""
+    cache = {}
+
+    def get(name, cfg, form="standard"):
+        key = (name, cfg, form)
+        if key not in cache:
+            ctrl = controller(name, form)
+            cache[key] = jax.jit(lambda p, s: rollout(ctrl, p, s, cfg))
+        return cache[key]
+
+    return get
+
+
+@pytest.fixture(scope="module")
+def long_runs(compiled):
+    """80-s paper-scenario runs, computed on first use: runs[(name, dtype)] -> NumPy results."""
+    cache = {}
+
+    def get(name, dtype):
+        if (name, dtype) not in cache:
+            m, tr = compiled(name, LONG)(params_for(name, dtype), paper_scenario(dtype))
+            cache[(name, dtype)] = jax.tree.map(np.asarray, (m, tr))
+        return cache[(name, dtype)]
+
+    return get
+
+
+def assert_metrics_finite(m):
+    for k in METRIC_KEYS:
+        assert np.all(np.isfinite(m[k])), k
+    assert not np.isnan(m["t_diverged"])
+
+
+# --------------------------------------------------------------------------------------------
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["ptcm", "cmtc"])
+def test_80s_paper_scenario_healthy(long_runs, name, dtype):
+    m, tr = long_runs(name, dtype)
+    assert_metrics_finite(m)
+    assert not bool(m["diverged"])
+    assert m["t_diverged"] == np.inf
+    assert m["rmse"].dtype == dtype
+    n = int(round(80.0 / 1e-3))
+    np.testing.assert_array_equal(m["samples"], [n, int(round(70.0 / 1e-3))])
+    for k in ("t", "X", "u", "e", "s", "phi_d", "theta_d"):
+        assert tr[k].shape[0] == n // 100
+        assert np.all(np.isfinite(tr[k])), k
+    np.testing.assert_allclose(tr["t"], 0.1 * np.arange(n // 100), atol=1e-4)
+    # tracking: after the transient both controllers keep the position error small
+    assert np.all(m["rmse"][1, POS] < 0.1), m["rmse"][1]
+    assert np.all(m["max_abs"][1, POS] < 0.5), m["max_abs"][1]
+    # max over a later window can only be smaller or equal; rmse and max_abs are consistent
+    assert np.all(m["max_abs"][1] <= m["max_abs"][0])
+    assert np.all(m["rmse"] <= m["max_abs"] * (1 + 1e-6))
+
+
+@pytest.mark.slow
+def test_ptcm_float32_matches_float64_after_transient(long_runs):
+    m32, t32 = long_runs("ptcm", jnp.float32)
+    m64, t64 = long_runs("ptcm", jnp.float64)
+    late = t64["t"] >= 5.0
+    dpos = np.abs(t32["X"][late][:, POS].astype(np.float64) - t64["X"][late][:, POS])
+    assert np.max(dpos) < 1e-3, np.max(dpos, 0)
+    datt = np.abs(t32["X"][late][:, 1:4].astype(np.float64) - t64["X"][late][:, 1:4])
+    assert np.max(datt) < 1e-3, np.max(datt, 0)
+    np.testing.assert_allclose(m32["rmse"][1], m64["rmse"][1], rtol=0.05, atol=1e-4)
+
+
+# --------------------------------------------------------------------------------------------
+def test_ptcm_tracks_undisturbed_nominal_plant(compiled):
+    """No disturbance, no parameter variation (theta_g0 is then the exact inverse input gain):
+    position errors after the transient are tiny and far below the disturbed case."""
+    dtype = jnp.float64
+    run = compiled("ptcm", SHORT)
+    sc = paper_scenario(dtype)
+    p = params_for("ptcm", dtype)
+    m_calm = jax.tree.map(np.asarray, run(p, calm(sc))[0])
+    m_dist = jax.tree.map(np.asarray, run(p, sc)[0])
+    for m in (m_calm, m_dist):
+        assert not bool(m["diverged"])
+        assert_metrics_finite(m)
+    late_calm, late_dist = m_calm["rmse"][2, POS], m_dist["rmse"][2, POS]  # window [8, 10) s
+    assert np.all(late_calm < 2e-3), late_calm
+    assert late_calm[0] < 1e-6  # z: exact input gain, no drag uncertainty left to learn
+    assert np.sqrt(np.mean(late_calm**2)) < 1e-3
+    assert np.all(late_calm < 0.2 * late_dist), (late_calm, late_dist)
+    assert np.all(m_calm["max_abs"][2, POS] < 5e-3)
+
+
+def test_divergence_is_data_literal_cmtc(compiled):
+    """The literal Eq. 38 form diverges: flagged with a finite time, metrics finite, and the
+    metrics only count the steps before divergence."""
+    dtype = jnp.float64
+    cfg = SimConfig(duration=30.0, windows=((0.0, 30.0), (20.0, 30.0)), decimate=100)
+    m, tr = jax.tree.map(
+        np.asarray,
+        compiled("cmtc", cfg, "literal")(params_for("cmtc", dtype), paper_scenario(dtype)),
+    )
+    assert bool(m["diverged"])
+    t_div = float(m["t_diverged"])
+    assert 0.0 < t_div <= 30.0
+    assert_metrics_finite(m)
+    assert m["samples"][0] == pytest.approx(round(t_div / 1e-3))
+    # the frozen state stays finite and constant after the divergence time
+    assert np.all(np.isfinite(tr["X"]))
+    after = tr["t"] > t_div + 1e-9
+    assert after.sum() > 10
+    np.testing.assert_array_equal(
+        tr["X"][after], np.broadcast_to(tr["X"][after][0], (after.sum(), 12))
+    )
+    # the same controller in its standard form does not diverge on this horizon
+    m_std = compiled("cmtc", cfg)(params_for("cmtc", dtype), paper_scenario(dtype))[0]
+    assert not bool(m_std["diverged"])
+
+
+def test_divergence_is_data_absurd_gains(compiled, dtype):
+    p = params_for("ptcm", dtype)
+    p = p._replace(gains=p.gains._replace(gamma_eta=p.gains.gamma_eta * 1e4))
+    m = jax.tree.map(np.asarray, compiled("ptcm", SHORT)(p, paper_scenario(dtype))[0])
+    assert bool(m["diverged"])
+    t_div = float(m["t_diverged"])
+    assert 0.0 < t_div < 10.0 and math.isfinite(t_div)
+    assert_metrics_finite(m)
+    assert m["samples"][0] == pytest.approx(round(t_div / 1e-3), abs=1)
+
+
+# --------------------------------------------------------------------------------------------
+def test_metrics_match_numpy_recomputation(compiled):
+    dtype = jnp.float64
+    dt = 1e-3
+    windows = ((0.0, 2.0), (1.0, 2.0))
+    cfg = SimConfig(duration=2.0, windows=windows, decimate=1)
+    m, tr = jax.tree.map(
+        np.asarray, compiled("ptcm", cfg)(params_for("ptcm", dtype), paper_scenario(dtype))
+    )
+    assert not bool(m["diverged"])
+    t, e, u = tr["t"], tr["e"], tr["u"]
+    assert t.shape == (2000,) and e.shape == (2000, 6) and u.shape == (2000, 4)
+    np.testing.assert_allclose(t, dt * np.arange(2000), rtol=1e-12, atol=1e-12)
+    for w, (t0, t1) in enumerate(windows):
+        inside = (t >= t0) & (t < t1)
+        assert inside.sum() == round((t1 - t0) / dt)
+        np.testing.assert_allclose(m["samples"][w], inside.sum())
+        np.testing.assert_allclose(m["rmse"][w], np.sqrt(np.mean(e[inside] ** 2, 0)), rtol=1e-10)
+        np.testing.assert_allclose(m["max_abs"][w], np.max(np.abs(e[inside]), 0), rtol=1e-14)
+        # chattering index: total variation of u over the window / window duration
+        k = np.nonzero(inside)[0]
+        k = k[k >= 1]
+        k = k[t[k - 1] >= t0]
+        tv = np.sum(np.abs(u[k] - u[k - 1]), 0)
+        np.testing.assert_allclose(m["chattering"][w], tv / (t1 - t0), rtol=1e-10)
+        np.testing.assert_allclose(m["effort"][w], np.sum(u[inside] ** 2, 0) * dt, rtol=1e-10)
+    # the late window is a sub-window: its max and total variation cannot exceed the full one
+    assert np.all(m["max_abs"][1] <= m["max_abs"][0])
+    assert np.all(m["chattering"][1] * 1.0 <= m["chattering"][0] * 2.0 + 1e-12)
+    assert not bool(m["diverged"]) and m["t_diverged"] == np.inf
