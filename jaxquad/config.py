@@ -222,6 +222,10 @@ def parse_config(data: dict) -> Config:
         cfg = Config.model_validate(data)
     except ValidationError as err:
         raise ConfigError(_one_line(err)) from None
+    if cfg.sim.duration < cfg.sim.dt:
+        raise ConfigError(
+            f"config field 'sim.duration': must be at least one step (dt = {cfg.sim.dt:g} s)"
+        )
     if cfg.design.sigma_lo > cfg.design.sigma_hi:
         raise ConfigError("config field 'design.sigma_lo': must be <= design.sigma_hi")
     d = cfg.disturbance
@@ -243,6 +247,10 @@ def load_config(path: str | Path | None, overrides: dict | None = None) -> Confi
             raise ConfigError(f"config file '{path}': not found") from None
         except tomllib.TOMLDecodeError as err:
             raise ConfigError(f"config file '{path}': malformed TOML ({err})") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"config file '{path}': not UTF-8 text") from None
+        except OSError as err:
+            raise ConfigError(f"config file '{path}': cannot be read ({err.strerror})") from None
     for dotted, value in (overrides or {}).items():
         if value is None:
             continue

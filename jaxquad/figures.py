@@ -70,7 +70,8 @@ def controller_figures(name: str, traj: dict, out: Path) -> list[Path]:
             ax.grid(alpha=0.3)
         axes[0].legend(loc="upper right", fontsize=8)
         paths.append(_save(fig, out / f"{kind}_tracking.png"))
-    for t_end, fig_no in ((t[-1] + (t[1] - t[0] if len(t) > 1 else 0), "23/24"), (4.0, "25/26")):
+    duration = float(traj["windows"][0][1])
+    for t_end, fig_no in ((duration, "23/24"), (4.0, "25/26")):
         m = t <= t_end
         fig = plt.figure(figsize=(6.5, 5.5))
         ax = fig.add_subplot(projection="3d")

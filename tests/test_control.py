@@ -623,7 +623,7 @@ def test_cmtc_step_eq38_and_lyapunov_identity():
 
 
 def test_cmtc_literal_integral_freezes_after_latch():
-    """Literal Eq. 38: the integral of sign(s) stops once t^r latches; no sign on beta term."""
+    """Literal Eq. 38: the integral of sign(s) stops from the step where t^r latches."""
     dtype = jnp.float64
     design, gains = default_design(dtype), cmtc_gains(dtype)
     params = CMTCParams(gains, design)
