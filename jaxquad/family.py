@@ -7,31 +7,39 @@ can be vmapped. Seed ``k`` always gives ``jax.random.key(k)`` (:func:`keys_from_
 component draws from ``fold_in(key, tag)`` with its own fixed tag, so a realisation depends on
 the seed only, never on the batch it is drawn in.
 
-Every distribution (``U(a, b)`` uniform, independent across slots and components):
+Every distribution (``U(a, b)`` uniform, independent across slots and components; defaults
+in brackets):
 
-* turbulence, ``K = n_sines`` sinusoids ``sum_k a_k sin(w_k t + p_k)``: band edges
-  ``e = geomspace(*turb_band, K + 1)`` (rad/s); ``w_k = exp(U(log e_k, log e_k+1))``;
-  ``p_k ~ U(0, 2 pi)``; RMS scale ``sigma ~ U(*turb_sigma)``; amplitudes from the Dryden form
-  ``S(w) = (2 tau / pi) / (1 + (tau w)^2)`` (unit variance, ``tau = turb_tau`` s, i.e. L/V),
-  ``a_k = sigma sqrt(2 S(w_k) (e_k+1 - e_k))``, then all scaled by
-  ``min(1, turb_max / sum_k a_k)``, so ``|turbulence| <= turb_max``;
-* ``G = n_gusts`` 1-cosine gusts, stratified over the horizon ``H``: gust ``j`` lives in slot
-  ``[j H / G, (j + 1) H / G)``, duration ``T_j ~ U(*gust_dur)`` (``<= H / G``), onset
-  ``t0_j ~ U(j H / G, (j + 1) H / G - T_j)``, peak ``|A_j| ~ U(*gust_amp)`` with a random sign
-  (+/- with probability 1/2). Gusts never overlap, so ``|gusts| <= gust_amp[1]`` and
-  ``|D(t)| <= d_bound = turb_max + gust_amp[1]`` (1.5 with the defaults, as the paper default);
-* d1, d4 sinusoids (independently): amplitude ``U(*d14_amp)``, frequency ``U(*d14_freq)``
-  rad/s, phase ``U(*d14_phase)``; the damping terms of d2..d4 are kept from the base;
-* mass / inertia variation ``p + amp sin(freq t + phase)``: ``dm_amp ~ U(*dm_amp)`` kg,
-  ``dI_amp ~ U(*dIxy_amp)`` for Ix and Iy (independently), ``U(*dIz_amp)`` for Iz, one
-  ``freq ~ U(*var_freq)`` rad/s and ``phase ~ U(*var_phase)`` shared by all four. The bounds
-  are checked against the base (:func:`check_family`): ``m - dm_amp[1] > 0`` and likewise for
-  the inertias, so the true mass and inertias stay positive;
+* turbulence, ``K = n_sines`` [8] sinusoids ``sum_k a_k sin(w_k t + p_k)``: band edges
+  ``e = geomspace(*turb_band, K + 1)`` [band 0.1-10 rad/s]; frequency
+  ``w_k = exp(U(log e_k, log e_k+1))`` (log-uniform in bin k); phase ``p_k ~ U(0, 2 pi)``;
+  scale ``sigma ~ U(*turb_sigma)`` [U(0.1, 0.3)]; amplitudes from the Dryden form
+  ``S(w) = (2 tau / pi) / (1 + (tau w)^2)`` (unit variance, ``tau = turb_tau`` [1 s], i.e.
+  L/V): ``a_k = sigma sqrt(2 S(w_k) (e_k+1 - e_k))`` (RMS about sigma), then all scaled
+  by ``min(1, turb_max / sum_k a_k)`` [turb_max 0.9], so ``|turbulence| <= turb_max``;
+* ``G = n_gusts`` [4] 1-cosine gusts, stratified over the horizon ``H`` [80 s]: gust ``j``
+  lives in slot ``[j H / G, (j + 1) H / G)``, duration ``T_j ~ U(*gust_dur)`` [U(1, 4) s,
+  at most H / G], onset ``t0_j ~ U(j H / G, (j + 1) H / G - T_j)``, peak
+  ``|A_j| ~ U(*gust_amp)`` [U(0.2, 0.6)] with a random sign (+/- with probability 1/2). Gusts
+  never overlap, so ``|gusts| <= gust_amp[1]`` and
+  ``|D(t)| <= d_bound = turb_max + gust_amp[1]`` [1.5, the bound of the paper default];
+* d1, d4 sinusoids (independently): amplitude ``U(*d14_amp)`` [U(1, 2)], frequency
+  ``U(*d14_freq)`` [U(0.25, 1) rad/s], phase ``U(*d14_phase)`` [U(0, 2 pi)]; so
+  ``|d1|, |d4 + 0.15 psi| <= d14_amp[1]``; the damping terms of d2..d4 are kept from the base;
+* mass / inertia variation ``p + amp sin(freq t + phase)``: ``dm_amp ~ U(*dm_amp)``
+  [U(0.6, 1.8) kg], ``dI_amp ~ U(*dIxy_amp)`` [U(0.35e-2, 1.05e-2) kg m^2] for Ix and Iy
+  (independently), ``U(*dIz_amp)`` [U(0.5e-2, 1.5e-2) kg m^2] for Iz, one
+  ``freq ~ U(*var_freq)`` [U(0.5, 2) rad/s] and ``phase ~ U(*var_phase)`` [U(0, 2 pi)]
+  shared by all four. :func:`check_family` requires ``m - dm_amp[1] > 0`` and likewise for
+  the inertias, so the true mass and inertias stay positive (>= 1.0 kg with the defaults);
 * initial state: ``z, x, y`` of ``x0`` plus ``U(-x0_pos, x0_pos)`` m, ``phi, theta, psi`` plus
-  ``U(-x0_ang, x0_ang)`` rad; rates unchanged;
+  ``U(-x0_ang, x0_ang)`` rad [both 0: X(0) of the base]; rates unchanged;
 * measurement noise: ``noise_std`` is ``noise_pos`` (z, x, y), ``noise_ang`` (phi, theta, psi),
-  ``noise_vel``, ``noise_rate`` for the rates (static, not random); ``noise_key`` is the key
-  data of ``fold_in(key, 6)``. Noise only acts under ``SimConfig(noise=True)``.
+  ``noise_vel``, ``noise_rate`` for the rates [all 0] (static, not random); ``noise_key`` is
+  the key data of ``fold_in(key, 6)``. Noise only acts under ``SimConfig(noise=True)``.
+
+All draws use float32 uniform bits, cast to the base's dtype, so a seed gives the same
+realisation (to rounding) in float32 and float64.
 
 ``DisturbanceFamily(deterministic=True)`` is the paper member: the base's D(t), d1/d4,
 variation and X(0) are kept for every key (with the default zero noise the result *is* the
@@ -89,13 +97,17 @@ class DisturbanceFamily:
     def __post_init__(self):
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
+            if isinstance(v, list):  # keep the family hashable (it keys compiled programs)
+                object.__setattr__(self, f.name, v := tuple(v))
             if isinstance(v, tuple) and not (len(v) == 2 and v[0] <= v[1]):
                 raise ValueError(f"DisturbanceFamily.{f.name} must be (low, high), low <= high")
             if isinstance(v, float | int) and not isinstance(v, bool) and v < 0:
                 raise ValueError(f"DisturbanceFamily.{f.name} must be >= 0, got {v}")
         if not 0 < self.turb_band[0] <= self.turb_band[1]:
             raise ValueError("DisturbanceFamily.turb_band must satisfy 0 < low <= high")
-        if self.gust_dur[0] <= 0 or (self.n_gusts and self.gust_dur[1] > self.horizon / self.n_gusts):
+        if self.gust_dur[0] <= 0 or (
+            self.n_gusts and self.gust_dur[1] > self.horizon / self.n_gusts
+        ):
             raise ValueError("DisturbanceFamily.gust_dur must lie in (0, horizon / n_gusts]")
         if self.x0_ang >= math.pi / 2:
             raise ValueError("DisturbanceFamily.x0_ang must be < pi / 2")
@@ -133,19 +145,22 @@ def check_family(family: DisturbanceFamily, base: Scenario) -> None:
 
 
 def _u(key, lohi, shape, dtype):
-    return jax.random.uniform(key, shape, dtype, lohi[0], lohi[1])
+    """``U(lo, hi)`` in ``dtype`` from float32 uniform bits (same draw in float32 and float64)."""
+    u = jax.random.uniform(key, shape, jnp.float32).astype(dtype)
+    lo, hi = np.asarray(lohi, dtype)
+    return lo + (hi - lo) * u
 
 
 def _turbulence(key, f: DisturbanceFamily, dtype):
     k_sig, k_w, k_p = jax.random.split(key, 3)
     edges = np.geomspace(*f.turb_band, f.n_sines + 1)
-    log_w = jax.random.uniform(
-        k_w, (f.n_sines,), dtype, np.log(edges[:-1]).astype(dtype), np.log(edges[1:]).astype(dtype)
-    )
-    w = jnp.exp(log_w)
+    w = jnp.exp(_u(k_w, (np.log(edges[:-1]), np.log(edges[1:])), (f.n_sines,), dtype))
     sigma = _u(k_sig, f.turb_sigma, (), dtype)
     amp = sigma * jnp.sqrt(2 * dryden(w, f.turb_tau) * jnp.asarray(np.diff(edges), dtype))
-    amp = amp * jnp.minimum(1.0, f.turb_max / jnp.maximum(jnp.sum(amp), f.turb_max))
+    if f.turb_max > 0:
+        amp = amp * jnp.minimum(1.0, f.turb_max / jnp.maximum(jnp.sum(amp), f.turb_max))
+    else:
+        amp = jnp.zeros_like(amp)
     return amp, w, _u(k_p, (0.0, TWO_PI), (f.n_sines,), dtype)
 
 
@@ -154,7 +169,7 @@ def _gusts(key, f: DisturbanceFamily, dtype):
     slot = f.horizon / f.n_gusts if f.n_gusts else f.horizon
     dur = _u(k_d, f.gust_dur, (f.n_gusts,), dtype)
     start = jnp.arange(f.n_gusts, dtype=dtype) * slot
-    t0 = start + jax.random.uniform(k_t, (f.n_gusts,), dtype) * (slot - dur)
+    t0 = start + _u(k_t, (0.0, 1.0), (f.n_gusts,), dtype) * (slot - dur)
     sign = jnp.where(jax.random.bernoulli(k_s, 0.5, (f.n_gusts,)), 1.0, -1.0).astype(dtype)
     return t0, dur, sign * _u(k_a, f.gust_amp, (f.n_gusts,), dtype)
 
@@ -200,7 +215,7 @@ def sample_scenario(key: Array, base: Scenario, family: DisturbanceFamily) -> Sc
         phase=_u(kv[4], family.var_phase, (), dtype),
     )
     r = jnp.asarray([family.x0_pos, *[family.x0_ang] * 3, family.x0_pos, family.x0_pos], dtype)
-    dx = jax.random.uniform(k(_X0), (6,), dtype, -1.0, 1.0) * r
+    dx = _u(k(_X0), (-1.0, 1.0), (6,), dtype) * r
     x0 = base.x0.at[:6].add(dx)
     return base._replace(
         variation=var, disturbance=dist, x0=x0, noise_std=noise_std, noise_key=noise_key

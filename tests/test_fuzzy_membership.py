@@ -198,7 +198,9 @@ def test_firing_interval_vs_loops(n_inputs, dtype):
     sets = [
         IT2Gaussian.uncertain_mean([-1.0, 0.0, 1.0], [-0.5, 0.25, 1.5], 0.6, dtype=dtype),
         IT2Gaussian.uncertain_std([-2.0, 2.0], 0.5, 1.0, dtype=dtype),
-        IT2Gaussian(*(jnp.asarray(v, dtype) for v in ([0.0, 1.0], [0.5, 1.0], [0.3, 0.4], [0.6, 0.4]))),
+        IT2Gaussian(
+            *(jnp.asarray(v, dtype) for v in ([0.0, 1.0], [0.5, 1.0], [0.3, 0.4], [0.6, 0.4]))
+        ),
     ][:n_inputs]
     x = np.array([0.3, -1.2, 0.7])[:n_inputs]
     wl, wu = (_np(a) for a in jax.jit(firing_interval)(jnp.asarray(x, dtype), sets))

@@ -50,9 +50,17 @@ def _vertices(m: int) -> np.ndarray:
     return np.array(list(itertools.product((False, True), repeat=m)), dtype=bool)
 
 
+def _rescale(wl, wu):
+    """Scale each rule base by a power of two (exact) so its largest strength is in [0.5, 1):
+    the ratios are scale invariant, and tiny strengths would lose digits in ``theta * w``."""
+    _, e = np.frexp(np.maximum(wl.max(-1, keepdims=True), wu.max(-1, keepdims=True)))
+    return np.ldexp(wl, -e), np.ldexp(wu, -e)
+
+
 def brute_force(tl, tr, wl, wu):
     """Exact ``(y_l, y_r)`` by enumerating every vertex of the weight box; inputs (N, M)."""
     tl, tr, wl, wu = (np.asarray(a, np.float64) for a in (tl, tr, wl, wu))
+    wl, wu = _rescale(wl, wu)
     V = _vertices(tl.shape[-1])
     W = np.where(V[None], wu[:, None, :], wl[:, None, :])  # (N, 2^M, M)
     den = W.sum(-1)
@@ -66,6 +74,7 @@ def brute_force(tl, tr, wl, wu):
 
 def optimal_bases(theta, wl, wu, maximize, tol):
     """Normalised vertices ``W / sum(W)`` (K, M) whose ratio is within tol of the optimum."""
+    wl, wu = _rescale(wl, wu)
     W = np.where(_vertices(theta.shape[-1]), wu, wl)
     den = W.sum(-1)
     W, den = W[den > 0], den[den > 0]
@@ -248,6 +257,12 @@ EDGE_CASES = {
         [0] * 6,
         [0, 0, 1, 2.0**-250, 0, 0],
     ),
+    "tiny_only_candidate": (  # y_r = 2**-10 is carried by a strength of 2**-1020 alone
+        [2.0**-10, 2.0**-11, 0, 0, 0, 0],
+        [2.0**-10, 2.0**-11, 0, 0, 0, 0],
+        [2.0**-1020, 0, 0, 0, 0, 0],
+        [2.0**-1020, 1, 0, 0, 0, 0],
+    ),
     "reversed_order": (_T[::-1], _T[::-1] + 1, [0.5, 0.25, 0, 0.5, 0.75, 0.25], [1] * 6),
     "nothing_fires": (_T, _T + 0.5, [0] * 6, [0] * 6),
 }
@@ -263,7 +278,7 @@ def _edge_arrays():
 
 EDGE = _edge_arrays()
 EDGE_NAMES = list(EDGE_CASES)
-F32_EDGE = [n for n in EDGE_NAMES if n != "tiny_next_to_large"]  # 2**-250 is 0 in float32
+F32_EDGE = [n for n in EDGE_NAMES if not n.startswith("tiny")]  # 0 in float32
 
 
 @pytest.mark.parametrize("case", EDGE_NAMES)
@@ -301,6 +316,7 @@ def test_edge_case_values_by_hand():
     assert at("all_consequents_equal") == pytest.approx((0.75, 1.25))
     assert at("tie_at_optimum") == pytest.approx((0.5, 11 / 14))
     assert at("tiny_next_to_large") == pytest.approx((0.0, 1.0))
+    assert at("tiny_only_candidate") == pytest.approx((2.0**-11, 2.0**-10), rel=1e-12)
     i = names.index("lower_equals_upper")  # the type-1 weighted average
     assert at("lower_equals_upper") == pytest.approx(
         (weighted_average(tl[i], wl[i]), weighted_average(tr[i], wl[i]))
@@ -317,8 +333,7 @@ def test_nothing_fires_convention(method, dtype):
     assert yl == 0.0 and yr == 0.0
     assert np.all(xl == 0.0) and np.all(xr == 0.0)
     g = grads(method, *EDGE)[:, :, :, i]
-    assert np.all(np.isfinite(g))
-    assert np.all(g[:, :, :2] == 0)  # y = theta . xi with xi = 0: no sensitivity to theta
+    assert np.all(g == 0)  # finite, and zero: y = 0 is held, whatever the inputs
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -326,7 +341,10 @@ def test_gradients_finite_at_edge_cases(method):
     g = grads(method, *EDGE)
     bad = [EDGE_NAMES[k] for k in np.nonzero(~np.isfinite(g).all(axis=(0, 1, 2, 4)))[0]]
     assert not bad
-    np.testing.assert_allclose(g[0], g[1], atol=1e-12)  # reverse mode == forward mode
+    # reverse mode == forward mode, relative to each case's gradient scale (with a strength of
+    # 2**-250, terms of size 1 / w cancel, leaving rounding noise of order eps / w)
+    scale = np.maximum(1.0, np.abs(g).max(axis=(0, 1, 2, 4), keepdims=True))
+    np.testing.assert_allclose(g[0] / scale[0], g[1] / scale[0], rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -387,6 +405,26 @@ def test_nie_tan_closed_form(dtype):
     rtol = TOL[dtype]["rtol"]
     np.testing.assert_allclose(yl, (tl * ref).sum(-1), rtol=rtol, atol=rtol * scale)
     np.testing.assert_allclose(yr, (tr * ref).sum(-1), rtol=rtol, atol=rtol * scale)
+
+
+def test_nie_tan_gradients_closed_form():
+    """d y / d w_lower_i = d y / d w_upper_i = (theta_i - y) / sum(w_lower + w_upper), in both
+    modes, at every edge case (incl. strengths of 2**-1020 next to 1).
+
+    Regression: reverse mode formed theta / den**2 first, which underflowed for large
+    normalised sums and dropped the ``-y / den`` term.
+    """
+    tl, tr, wl, wu = EDGE
+    yl, yr, _, _ = run("nie_tan", *EDGE)
+    g = grads("nie_tan", *EDGE)  # (mode, output, input, N, M)
+    s = (wl + wu).sum(-1, keepdims=True)
+    fires = s > 0
+    dl = np.where(fires, (tl - yl[:, None]) / np.where(fires, s, 1), 0)
+    dr = np.where(fires, (tr - yr[:, None]) / np.where(fires, s, 1), 0)
+    for mode in (0, 1):
+        for k in (2, 3):
+            np.testing.assert_allclose(g[mode, 0, k], dl, rtol=1e-12, atol=1e-15)
+            np.testing.assert_allclose(g[mode, 1, k], dr, rtol=1e-12, atol=1e-15)
 
 
 def test_weighted_average_basis(dtype):
@@ -587,3 +625,13 @@ def test_prop_permutation(case, perm):
             assert np.abs(cands - p_xi[inv]).max(-1).min() <= 1e-9, method
             if np.ptp(cands, axis=0).max() <= 1e-12:
                 np.testing.assert_allclose(p_xi[inv], xi, atol=1e-9, err_msg=method)
+
+
+def test_bench_fuzzy_smoke():
+    from jaxquad.bench_fuzzy import format_table, type_reduction_throughput
+
+    rows = type_reduction_throughput(M=3, batch=8, methods=("exact", "nie_tan"), repeats=2)
+    assert [r["method"] for r in rows] == ["exact", "nie_tan"]
+    assert all(r["calls_per_s"] > 0 and r["compile_s"] > 0 for r in rows)
+    assert rows[0]["max_dev"] == 0.0
+    assert "calls/s" in format_table(rows)

@@ -36,8 +36,12 @@ class IT2Gaussian(NamedTuple):
     @classmethod
     def uncertain_std(cls, centers, sigma_lo, sigma_hi, dtype=jnp.float32) -> IT2Gaussian:
         c = jnp.asarray(centers, dtype)
-        return cls(c, c, jnp.broadcast_to(jnp.asarray(sigma_lo, dtype), c.shape),
-                   jnp.broadcast_to(jnp.asarray(sigma_hi, dtype), c.shape))
+        return cls(
+            c,
+            c,
+            jnp.broadcast_to(jnp.asarray(sigma_lo, dtype), c.shape),
+            jnp.broadcast_to(jnp.asarray(sigma_hi, dtype), c.shape),
+        )
 
     @classmethod
     def uncertain_mean(cls, mean_lo, mean_hi, sigma, dtype=jnp.float32) -> IT2Gaussian:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import jax.numpy as jnp
 from jax import Array
 
 from jaxquad.fuzzy.membership import IT2Gaussian, gaussian, it2_gaussian
@@ -34,4 +33,6 @@ def firing_interval(x: Array, sets: Sequence[IT2Gaussian]) -> tuple[Array, Array
 
 def firing_type1(x: Array, centers: Sequence[Array], sigmas: Sequence[Array]) -> Array:
     """Type-1 firing strengths of a grid rule base with Gaussian MFs; (M,)."""
-    return grid_product([gaussian(x[i], c, s) for i, (c, s) in enumerate(zip(centers, sigmas, strict=True))])
+    return grid_product(
+        [gaussian(x[i], c, s) for i, (c, s) in enumerate(zip(centers, sigmas, strict=True))]
+    )

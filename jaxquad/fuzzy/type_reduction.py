@@ -17,7 +17,7 @@ Methods (a static ``method`` argument, like MATLAB's ``TypeReductionMethod``):
     the controller uses (see ``jaxquad.bench_fuzzy``).
 ``"exact_onehot"``
     The same candidates, the winner picked by a one-hot matmul instead of a gather (the
-    previous default; about 1.3x slower at M=9 on XLA:CPU, kept as a cross-check).
+    previous default; about 1.15x slower at M=9 on XLA:CPU, kept as a cross-check).
 ``"exact_sort"``
     The same fixed point from ``argsort`` over the M+1 switch points.
 ``"nie_tan"``
@@ -27,13 +27,17 @@ Methods (a static ``method`` argument, like MATLAB's ``TypeReductionMethod``):
 
 Conventions: ties need no care (a rule whose consequent equals ``y_l`` may take any weight);
 zero lower strengths are fine; if every *upper* strength is zero the rule base does not fire
-and the result is ``y_l = y_r = 0`` with ``xi_l = xi_r = 0`` (finite values and gradients).
+and the result is ``y_l = y_r = 0`` with ``xi_l = xi_r = 0`` and zero gradients.
 XLA:CPU flushes subnormals to zero, so strengths below the smallest normal number (about
-1e-38 in float32) count as zero. The strengths are divided by their largest value (a
-``stop_gradient`` constant; the result is scale invariant) before the candidates are
-compared, so tiny but normal strengths do not underflow in ``theta * w``.
+1e-38 in float32) count as zero. Before the candidates are compared the strengths are scaled by
+the power of two nearest to the inverse geometric mean of their largest and smallest positive
+value (exact, a ``stop_gradient`` constant; the result is scale invariant), so tiny but normal
+strengths do not underflow in ``theta * w`` (which would mis-rank candidates that only tiny
+strengths carry).
 The exact methods are differentiable almost everywhere: ``d y_l / d theta_l = xi_l`` and the
-weights' gradients flow through the selected candidate.
+weights' gradients flow through the selected candidate (``d y_l / d w_i = (theta_l_i - y_l) /
+sum(w)`` for the bound in use); the final ``w / sum(w)`` is differentiated at a sum of ~1 so
+that these stay accurate for very small or large strengths.
 
 Leading axes broadcast (``jnp.vectorize``); the rule axis is the last one.
 """
@@ -67,17 +71,31 @@ def _best(W: Array, theta: Array, maximize: bool) -> tuple[Array, Array]:
     return jnp.argmin(score), safe
 
 
+def _divide(w: Array, den: Array) -> Array:
+    """``w / den`` for ``den = sum(w) > 0`` (or ``w = 0``), differentiated at a sum of ~1.
+
+    ``w`` is first scaled by the constant ``1 / den`` (``stop_gradient``) and then divided by
+    its own sum. Same value and, by scale invariance, the same derivative; but the 1/den**2 of
+    the quotient rule is then ~1, where computed directly it under- or overflows for very
+    small or very large strengths (reverse mode flushed the ``-y / den`` term to zero).
+    """
+    v = w * jax.lax.stop_gradient(1.0 / den)
+    s = jnp.sum(v, axis=-1, keepdims=True)
+    ok = s > 0  # nothing fires: xi = 0 with zero derivative
+    return jnp.where(ok, v / jnp.where(ok, s, 1.0), jnp.zeros_like(v))
+
+
 def _select(W: Array, theta: Array, maximize: bool) -> Array:
     """Basis vector of the best candidate row of W (M+1, M): ``W[j*] / sum(W[j*])``."""
     j, safe = _best(W, theta, maximize)
-    return W[j] / safe[j]
+    return _divide(W[j], safe[j])
 
 
 def _select_onehot(W: Array, theta: Array, maximize: bool) -> Array:
     """As ``_select``, picking the row by a one-hot matmul (the former default)."""
     j, safe = _best(W, theta, maximize)
     onehot = jax.nn.one_hot(j, W.shape[0], dtype=W.dtype)
-    return onehot @ (W / safe[:, None])
+    return _divide(onehot @ W, onehot @ safe)
 
 
 def _threshold_candidates(theta: Array, w_a: Array, w_b: Array) -> Array:
@@ -110,12 +128,13 @@ def _exact_sorted(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array
 def _km(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
     """Iterative Karnik-Mendel: switch at the current estimate until it stops moving.
 
-    The switch is exact, with no tie tolerance (an absolute tolerance hands a rule near ``y``
-    the wrong bound, which moves ``y`` by O(1) when the other strengths are tiny). Rules whose
-    consequent equals the rounded ``y`` are tried with both bounds and the better
-    configuration is kept. The extreme consequent among the firing rules always takes its
-    upper strength, as it does at the optimum, so a ``y`` rounded just past it cannot switch
-    every rule to its lower strength. The best configuration met is returned.
+    ``y`` carries rounding errors of order ``eps * max|theta|``, so rules within that band of
+    ``y`` may sit on the wrong side of it. Each step therefore tries the band with the upper
+    strength, the band with the lower strength and the plain split at ``y``, and keeps the
+    best (handing the band one fixed bound is wrong when the other strengths are tiny: ``y``
+    then moves by O(1)). The extreme consequent among the firing rules always takes its upper
+    strength, as it does at the optimum, so a ``y`` rounded just past it cannot switch every
+    rule to its lower strength. The best configuration met is returned.
     """
     m = theta.shape[-1]
     w = 0.5 * (w_a + w_b)
@@ -123,19 +142,23 @@ def _km(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
     y0 = jnp.where(den > 0, jnp.sum(theta * w) / jnp.where(den > 0, den, 1.0), 0.0)
     inf = jnp.asarray(jnp.inf, theta.dtype)
     worst = -inf if maximize else inf
+    band = 16 * jnp.finfo(theta.dtype).eps * (1 + jnp.max(jnp.abs(theta)))
 
     if maximize:  # w_a: lower strength, below y; w_b: upper strength
         top = jnp.max(jnp.where(w_b > 0, theta, -inf))
 
-        def configs(y):  # ties with the upper strength / with the lower strength
-            t = jnp.minimum(y, top)
-            return jnp.where(theta < t, w_a, w_b), jnp.where(theta <= y, w_a, w_b)
+        def configs(y):  # band upper / band lower / split at y
+            return [
+                jnp.where(theta < jnp.minimum(t, top), w_a, w_b) for t in (y - band, y + band, y)
+            ]
     else:  # w_a: upper strength, at or below y; w_b: lower strength
         bottom = jnp.min(jnp.where(w_a > 0, theta, inf))
 
         def configs(y):
-            t = jnp.maximum(y, bottom)
-            return jnp.where(theta <= t, w_a, w_b), jnp.where(theta < y, w_a, w_b)
+            return [
+                jnp.where(theta <= jnp.maximum(t, bottom), w_a, w_b)
+                for t in (y + band, y - band, y)
+            ]
 
     def value(W):
         d = jnp.sum(W)
@@ -148,21 +171,23 @@ def _km(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
 
     def body(_, carry):
         y, best, W_best = carry
-        W1, W2 = configs(y)
-        v, W = pick(value(W1), W1, value(W2), W2)
+        Ws = configs(y)
+        v, W = value(Ws[0]), Ws[0]
+        for W2 in Ws[1:]:
+            v, W = pick(v, W, value(W2), W2)
         best, W_best = pick(best, W_best, v, W)
         return jnp.where(jnp.isfinite(v), v, y), best, W_best
 
     _, _, W = jax.lax.fori_loop(0, m + 2, body, (y0, worst, jnp.zeros_like(w)))
     d = jnp.sum(W)
-    return jnp.where(d > 0, W / jnp.where(d > 0, d, 1.0), jnp.zeros_like(W))
+    return _divide(W, jnp.where(d > 0, d, 1.0))
 
 
 def _nie_tan(w_lower: Array, w_upper: Array) -> Array:
     """``(w_lower + w_upper) / sum(w_lower + w_upper)`` over the last axis (0 if it is 0)."""
     w = w_lower + w_upper
     d = jnp.sum(w, axis=-1, keepdims=True)
-    return jnp.where(d > 0, w / jnp.where(d > 0, d, 1.0), jnp.zeros_like(w))
+    return _divide(w, jnp.where(d > 0, d, 1.0))
 
 
 _EXACT = {
@@ -174,14 +199,23 @@ _EXACT = {
 
 
 def _normalise(w_lower: Array, w_upper: Array) -> tuple[Array, Array]:
-    """Divide both strengths by their largest value (a constant for autodiff; 1 if all zero).
+    """Rescale the strengths so that products ``theta * w`` neither underflow nor overflow.
 
-    The basis vectors are invariant to this scale, so values and gradients are unchanged; it
-    keeps ``theta * w`` out of the subnormal range that XLA:CPU flushes to zero.
+    The factor is the power of two nearest to the inverse geometric mean of the largest and
+    the smallest positive strength (1 if none is positive): exact, so in the normal range the
+    results are bit-for-bit those of the unscaled strengths, while strengths in (0, 1] of any
+    spread end up within about [2^-63, 2^63] in float32 and every candidate ratio is formed
+    from normal numbers. The basis vectors are invariant to the scale, which is a constant
+    for autodiff (``stop_gradient``): values and gradients are unchanged.
     """
-    s = jax.lax.stop_gradient(jnp.maximum(jnp.max(w_lower), jnp.max(w_upper)))
-    s = jnp.where(s > 0, s, jnp.ones_like(s))
-    return w_lower / s, w_upper / s
+    big = jnp.maximum(jnp.max(w_lower), jnp.max(w_upper))
+    small = jnp.minimum(
+        jnp.min(jnp.where(w_lower > 0, w_lower, big)), jnp.min(jnp.where(w_upper > 0, w_upper, big))
+    )
+    fires = big > 0
+    e = jnp.round(0.5 * (jnp.log2(jnp.where(fires, big, 1)) + jnp.log2(jnp.where(fires, small, 1))))
+    c = jax.lax.stop_gradient(jnp.exp2(-e))
+    return w_lower * c, w_upper * c
 
 
 @functools.partial(jnp.vectorize, signature="(m),(m),(m),(m)->(m),(m)", excluded={4})

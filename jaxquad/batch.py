@@ -1,0 +1,483 @@
+"""Batch evaluation of every (seed, gain set) pair: chunked, spread over devices, metrics-only.
+
+:func:`run` flattens the requested pairs (``mode="grid"``: all seeds x all gain sets, gain
+set outermost; ``mode="zip"``: seed i with gain set i) and evaluates them chunk by chunk.
+Each chunk's pair axis is laid out over a 1-D ``Mesh`` of devices (``device_put`` with a
+``NamedSharding``); every device runs one single-device program on its shard, all devices at
+once (asynchronous dispatch). In that program a ``lax.map`` walks blocks of exactly ``lanes``
+pairs, each block a ``vmap`` of the unbatched :func:`~jaxquad.sim.rollout` on a scenario
+drawn from its seed (:func:`~jaxquad.family.sample_scenario`). The last chunk is padded with
+copies of the first pair. Several CPU devices need
+``XLA_FLAGS=--xla_force_host_platform_device_count=N`` set before jax is imported; the same
+code serves one or several GPUs.
+
+Reproducibility: XLA:CPU picks a reduction's summation order from the operand shape, so a
+``vmap`` of varying width changes the last bits; an SPMD-partitioned program (``jit`` over
+sharded inputs, or ``shard_map``) is optimised differently from the one-device program and
+changes them too (both measured). Because every device runs the same one-device program on
+blocks of ``lanes`` pairs, the result of pair (seed k, gain set j) is bit-identical whatever
+the batch size, chunk size or device count, for a given backend, dtype, controller, config
+and ``lanes``. Diverged runs are flagged and frozen by the rollout and never touch other lanes.
+
+Programs are cached on the static things (controller object, family, config, lanes,
+per-device chunk, device, shapes, dtypes): new gain values or seeds never recompile. With N
+devices there are N compiles of the same program, run in parallel threads.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import itertools
+import os
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+from tqdm.auto import tqdm
+
+from jaxquad.control.params import AXES
+from jaxquad.family import DisturbanceFamily, check_family, sample_scenario
+from jaxquad.scenario import Scenario, cast, paper_scenario
+from jaxquad.sim import SimConfig, rollout
+
+__all__ = [
+    "run",
+    "BatchResult",
+    "Table",
+    "read_csv",
+    "stack_gains",
+    "grid_gains",
+    "cache_info",
+    "DEFAULT_LANES",
+    "DEFAULT_CHUNK",
+]
+
+#: pairs per device per block (the program's vmap width), by platform (GPU: not measured)
+DEFAULT_LANES = {"cpu": 32, "gpu": 4096}
+#: pairs per dispatched chunk (rounded up to ``lanes * n_devices``), by platform
+DEFAULT_CHUNK = {"cpu": 1024, "gpu": 16384}
+INPUTS = ("u1", "u2", "u3", "u4")
+_LABELS = {"rmse": AXES, "max_abs": AXES, "chattering": INPUTS, "effort": INPUTS}
+STATS = ("mean", "median", "p95", "max")
+_INT_COLUMNS = ("seed", "gain_index", "n_runs", "n_diverged")
+_ORDER = ("rmse", "max_abs", "chattering", "effort", "saturated_steps", "samples")
+_COUNTERS = {"traces": 0, "compiles": 0}
+_CACHE: dict = {}
+
+
+def cache_info() -> dict[str, int]:
+    """Counters: ``traces`` and ``compiles`` of batch programs so far, cached ``entries``."""
+    return dict(_COUNTERS, entries=len(_CACHE))
+
+
+def stack_gains(gain_sets: Sequence) -> object:
+    """Stack gain pytrees of one structure into one pytree with a leading gain-set axis."""
+    return jax.tree.map(lambda *a: jnp.stack(a), *gain_sets)
+
+
+def grid_gains(base, axes: Mapping[str, Sequence]) -> object:
+    """Cartesian grid of overrides of ``base`` gains (a NamedTuple of (6,) leaves).
+
+    Keys are a field (``"lam"``: each value a scalar for all six axes or a (6,) vector) or a
+    field and an axis of ``AXES`` (``"lam_x"``: a scalar for that axis only). The first key
+    varies slowest. Returns the stacked gains, leading axis ``prod(len(values))``.
+    """
+    fields = base._fields
+    sets = []
+    for combo in itertools.product(*axes.values()):
+        g = {f: np.array(getattr(base, f)) for f in fields}
+        for key, value in zip(axes, combo, strict=True):
+            field, _, axis = key.rpartition("_") if key not in fields else (key, "", "")
+            if field not in fields or (axis and axis not in AXES):
+                raise ValueError(f"grid_gains: unknown gain {key!r}; fields {fields}, axes {AXES}")
+            if axis:
+                g[field][AXES.index(axis)] = value
+            else:
+                g[field] = np.array(np.broadcast_to(value, g[field].shape), g[field].dtype)
+        sets.append(base._replace(**{f: jnp.asarray(v, v.dtype) for f, v in g.items()}))
+    return stack_gains(sets)
+
+
+def _name(path) -> str:
+    return ".".join(str(getattr(k, "name", getattr(k, "key", getattr(k, "idx", k)))) for k in path)
+
+
+def _expand(name: str, a: np.ndarray, labels=None) -> dict[str, np.ndarray]:
+    """Columns of a (P, ...) array: ``name``, ``name_<label>`` or ``name_<i>_<j>``."""
+    if a.ndim == 1:
+        return {name: a}
+    if a.ndim == 2 and labels is not None and len(labels) == a.shape[1]:
+        return {f"{name}_{lab}": a[:, i] for i, lab in enumerate(labels)}
+    return {
+        f"{name}_{'_'.join(map(str, i))}": a[(slice(None), *i)] for i in np.ndindex(a.shape[1:])
+    }
+
+
+def _columns(gains, pair_seed, pair_gain, metrics, windows) -> tuple[dict, tuple[str, ...]]:
+    cols = {"seed": pair_seed.astype(np.int64), "gain_index": pair_gain.astype(np.int64)}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(gains)[0]:
+        cols.update(_expand(_name(path), leaf[pair_gain], AXES))
+    gain_columns = tuple(cols)[2:]
+    labels = [f"{a:g}-{b:g}" for a, b in windows]
+    rank = {k: i for i, k in enumerate(_ORDER)}
+    for name in sorted(metrics, key=lambda k: (metrics[k].ndim == 1, rank.get(k, len(rank)), k)):
+        a = metrics[name]
+        if a.ndim == 1:
+            cols[name] = a
+            continue
+        for w, lab in enumerate(labels):
+            parts = _expand(name, a[:, w], _LABELS.get(name))
+            cols.update({f"{k}@{lab}": v for k, v in parts.items()})
+    return cols, gain_columns
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Table:
+    """A tidy column table of plain numpy arrays (no pandas)."""
+
+    data: dict[str, np.ndarray]
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return tuple(self.data)
+
+    def __len__(self) -> int:
+        return len(next(iter(self.data.values()))) if self.data else 0
+
+    def __getitem__(self, column: str) -> np.ndarray:
+        return self.data[column]
+
+    def rows(self) -> np.ndarray:
+        """The table as a numpy structured array, one record per row."""
+        out = np.empty(len(self), dtype=[(c, a.dtype) for c, a in self.data.items()])
+        for c, a in self.data.items():
+            out[c] = a
+        return out
+
+    def to_csv(self, path) -> None:
+        """Write CSV atomically (a temp file in the same folder, then rename). Floats
+        round-trip (9 significant digits for float32, 17 for float64); bools as 0/1."""
+        cells = []
+        for a in self.data.values():
+            if a.dtype == bool or np.issubdtype(a.dtype, np.integer):
+                cells.append(np.char.mod("%d", a.astype(np.int64)))
+            else:
+                cells.append(np.char.mod("%.9g" if a.dtype == np.float32 else "%.17g", a))
+        lines = [",".join(self.columns)] + [",".join(r) for r in zip(*cells, strict=True)]
+        fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w", newline="") as f:
+                f.write("\n".join(lines) + "\n")
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            os.unlink(tmp)
+            raise
+
+
+def read_csv(path) -> dict[str, np.ndarray]:
+    """Read a table written by :meth:`Table.to_csv`: float64 columns, except int64 for
+    ``seed``, ``gain_index``, ``n_runs``, ``n_diverged`` and bool for ``diverged``."""
+    with open(path, newline="") as f:
+        header, *body = list(csv.reader(f))
+    cols = zip(*body, strict=True) if body else [()] * len(header)
+    out = {}
+    for name, vals in zip(header, cols, strict=True):
+        if name in _INT_COLUMNS or name == "diverged":
+            out[name] = np.asarray(vals, np.int64).astype(bool if name == "diverged" else np.int64)
+        else:
+            out[name] = np.asarray(vals, np.float64)
+    return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BatchResult(Table):
+    """One row per pair: ``seed``, ``gain_index``, the flattened gains (``gain_columns``,
+    e.g. ``lam_z``, ``gamma_f_x``) and the metrics (``rmse_x@10-80``, ``chattering_u2@10-80``,
+    ``saturated_steps@10-80``, ..., ``diverged``, ``t_diverged``).
+
+    ``metrics``: the raw (P, ...) metric arrays; ``trajectories``: ``{(seed, gain_index):
+    dict of arrays}`` for the requested runs; ``info``: platform, devices, lanes, chunk size,
+    number of chunks, ``compile_s``, ``run_s`` (wall time of the chunk loop), ``env_steps``
+    and ``env_steps_per_s`` (pairs x steps / ``run_s``; padding excluded).
+    """
+
+    gain_columns: tuple[str, ...] = ()
+    metrics: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    trajectories: dict = dataclasses.field(default_factory=dict)
+    info: dict = dataclasses.field(default_factory=dict)
+
+    def summary(self, metrics: Sequence[str] | None = None) -> Table:
+        """Per gain set: gains, ``n_runs``, ``n_diverged``, ``diverged_frac`` and, over its
+        healthy runs, ``<metric>:mean|median|p95|max`` for every windowed metric (default)
+        or the ones named. Never NaN: with no healthy run a statistic is ``+inf``."""
+        names = metrics or [c for c in self.columns if "@" in c and not c.startswith("samples")]
+        gi, div = self.data["gain_index"], self.data["diverged"]
+        rows = []
+        for j in np.unique(gi):
+            sel = gi == j
+            first = np.flatnonzero(sel)[0]
+            row = {"gain_index": j, **{c: self.data[c][first] for c in self.gain_columns}}
+            row.update(n_runs=int(sel.sum()), n_diverged=int((sel & div).sum()))
+            row["diverged_frac"] = row["n_diverged"] / row["n_runs"]
+            for m in names:
+                v = self.data[m][sel & ~div].astype(np.float64)
+                v = v[np.isfinite(v)]
+                stats = [v.mean(), np.median(v), np.quantile(v, 0.95), v.max()] if v.size else []
+                row.update(
+                    {f"{m}:{s}": x for s, x in zip(STATS, stats or [np.inf] * 4, strict=True)}
+                )
+            rows.append(row)
+        return Table({c: np.asarray([r[c] for r in rows]) for c in rows[0]})
+
+
+def _resolve_scenarios(scenarios, dtype) -> tuple[Scenario, DisturbanceFamily]:
+    if isinstance(scenarios, DisturbanceFamily):
+        base, family = paper_scenario(dtype), scenarios
+    elif isinstance(scenarios, Scenario):
+        base, family = scenarios, DisturbanceFamily(deterministic=True)
+    elif isinstance(scenarios, tuple) and len(scenarios) == 2:
+        base, family = scenarios
+    else:
+        raise TypeError("scenarios must be a DisturbanceFamily, a Scenario or (Scenario, family)")
+    base = cast(base, dtype)
+    check_family(family, base)
+    return base, family
+
+
+def _pairs(seeds: np.ndarray, n_gains: int, mode: str) -> tuple[np.ndarray, np.ndarray]:
+    if mode == "grid":
+        return np.tile(seeds, n_gains), np.repeat(np.arange(n_gains), len(seeds))
+    if mode == "zip":
+        if len(seeds) != n_gains:
+            raise ValueError(f"mode='zip' needs len(seeds) == gain sets, {len(seeds)} != {n_gains}")
+        return seeds, np.arange(n_gains)
+    raise ValueError(f"mode must be 'grid' or 'zip', got {mode!r}")
+
+
+def _host_gains(params, gain_sets, dtype):
+    """Gain sets as numpy leaves (G, ...) of ``dtype``, checked against ``params.gains``."""
+    base = params.gains
+    if gain_sets is None:
+        gain_sets = jax.tree.map(lambda a: jnp.asarray(a)[None], base)
+    if jax.tree.structure(gain_sets) != jax.tree.structure(base):
+        raise ValueError("gain_sets must have the structure of params.gains")
+    flat = jax.tree_util.tree_flatten_with_path(gain_sets)[0]
+    n = np.shape(flat[0][1])[0] if np.ndim(flat[0][1]) else -1
+    leaves = []
+    for (path, g), b in zip(flat, jax.tree.leaves(base), strict=True):
+        g = np.asarray(g, dtype)
+        if g.shape != (n, *np.shape(b)):
+            raise ValueError(f"gain_sets.{_name(path)}: shape {g.shape}, want (G, *{np.shape(b)})")
+        leaves.append(g)
+    return jax.tree.unflatten(jax.tree.structure(base), leaves)
+
+
+def _avals(*trees):
+    leaf = lambda a: (tuple(np.shape(a)), str(a.dtype))  # noqa: E731
+    return tuple((jax.tree.structure(t), tuple(map(leaf, jax.tree.leaves(t)))) for t in trees)
+
+
+def _program(controller, family, cfg, lanes):
+    """Single-device program: ``lax.map`` over ``lanes``-wide vmapped blocks of rollouts."""
+
+    def pair(seed, gains, params, base):
+        sc = sample_scenario(jax.random.key(seed), base, family)
+        return rollout(controller, params._replace(gains=gains), sc, cfg)[0]
+
+    def local(seeds, gains, params, base):
+        _COUNTERS["traces"] += 1
+        n = seeds.shape[0]
+        blocks = lambda a: a.reshape((n // lanes, lanes, *a.shape[1:]))  # noqa: E731
+        block = jax.vmap(pair, (0, 0, None, None))
+        xs = (blocks(seeds), jax.tree.map(blocks, gains))
+        out = jax.lax.map(lambda b: block(*b, params, base), xs)
+        return jax.tree.map(lambda a: a.reshape((n, *a.shape[2:])), out)
+
+    return jax.jit(local)
+
+
+def _executables(key, make, args: dict) -> tuple[list, float]:
+    """One compiled program per device of ``args`` (cached on ``(key, device)``): lowering in
+    turn, XLA compiles in parallel threads. Returns the programs and the compile wall time."""
+    todo = [(d, a) for d, a in args.items() if (key, d) not in _CACHE]
+    t = time.perf_counter()
+    if todo:
+        fn = make()
+        lowered = [fn.lower(*a) for _, a in todo]
+        with ThreadPoolExecutor(len(lowered)) as pool:
+            compiled = list(pool.map(lambda low: low.compile(), lowered))
+        _CACHE.update({(key, d): c for (d, _), c in zip(todo, compiled, strict=True)})
+        _COUNTERS["compiles"] += len(todo)
+    return [_CACHE[(key, d)] for d in args], (time.perf_counter() - t) if todo else 0.0
+
+
+def _split(tree, sharding: NamedSharding) -> dict:
+    """``device_put`` with ``sharding``, then each device's shard as its own pytree."""
+    leaves, treedef = jax.tree.flatten(jax.device_put(tree, sharding))
+    by_dev = [{s.device: s.data for s in leaf.addressable_shards} for leaf in leaves]
+    devs = sharding.mesh.devices.ravel()
+    return {d: jax.tree.unflatten(treedef, [m[d] for m in by_dev]) for d in devs}
+
+
+def _evaluate(key, make, pair_seed, pair_gain, gains, fixed, devs, chunk, bar):
+    """Run all chunks (one in flight while the previous is fetched); metrics (P, ...) and
+    the compile and run wall times."""
+    n_pairs, n_chunks = len(pair_seed), -(-len(pair_seed) // chunk)
+    index = np.zeros(n_chunks * chunk, np.int64)
+    index[:n_pairs] = np.arange(n_pairs)
+    shard = NamedSharding(Mesh(np.asarray(devs), ("batch",)), P("batch"))
+
+    def inputs(c):  # {device: (seeds, gains, params, base)} of chunk c
+        sel = index[c * chunk : (c + 1) * chunk]
+        g = jax.tree.map(lambda a: a[pair_gain[sel]], gains)
+        return {d: (*sg, *fixed[d]) for d, sg in _split((pair_seed[sel], g), shard).items()}
+
+    first = inputs(0)
+    fns, compile_s = _executables((*key, _avals(*first[devs[0]])), make, first)
+    outs, pending = [], []
+
+    def collect():
+        parts = [jax.tree.map(np.asarray, o) for o in pending.pop(0)]
+        outs.append({k: np.concatenate([o[k] for o in parts]) for k in parts[0]})
+        bar.update(min(chunk, n_pairs - (len(outs) - 1) * chunk))
+
+    t0 = time.perf_counter()
+    for c in range(n_chunks):
+        args = first if c == 0 else inputs(c)
+        pending.append([fn(*args[d]) for fn, d in zip(fns, devs, strict=True)])
+        if len(pending) > 1:
+            collect()
+    while pending:
+        collect()
+    run_s = time.perf_counter() - t0
+    return {k: np.concatenate([o[k] for o in outs])[:n_pairs] for k in outs[0]}, compile_s, run_s
+
+
+def _devices(devices) -> list:
+    if devices is None:
+        return jax.devices()
+    return jax.devices()[:devices] if isinstance(devices, int) else list(devices)
+
+
+def run(
+    scenarios: DisturbanceFamily | Scenario | tuple[Scenario, DisturbanceFamily],
+    controller,
+    params,
+    gain_sets=None,
+    seeds: Sequence[int] | np.ndarray = (0,),
+    *,
+    cfg: SimConfig | None = None,
+    mode: str = "grid",
+    chunk_size: int | None = None,
+    lanes: int | None = None,
+    devices=None,
+    progress: bool = True,
+    dtype=jnp.float32,
+    trajectories_for: Sequence[tuple[int, int]] = (),
+) -> BatchResult:
+    """Evaluate ``controller`` on every (seed, gain set) pair; one row per pair.
+
+    Args:
+      scenarios: a :class:`DisturbanceFamily` (around :func:`paper_scenario`), a
+        :class:`Scenario` (the same scenario for every seed) or ``(base, family)``.
+      controller: a :class:`~jaxquad.control.ptcm.Controller` (``ptcm()``, ``cmtc()``); pass
+        the same object again to reuse its compiled programs.
+      params: ``PTCMParams`` / ``CMTCParams`` (a NamedTuple with ``gains`` and ``design``).
+      gain_sets: pytree like ``params.gains`` with a leading gain-set axis G
+        (:func:`stack_gains`, :func:`grid_gains`); ``None``: ``params.gains`` alone.
+      seeds: integer seeds, ``0 <= seed < 2**31``; seed k draws ``jax.random.key(k)``.
+      cfg: rollout configuration (default ``SimConfig()``); the batch always runs
+        metrics-only (``decimate=0``); ``cfg.decimate > 0`` sets the decimation of the
+        ``trajectories_for`` re-runs.
+      mode: ``"grid"`` (G x len(seeds) rows, gain set outermost) or ``"zip"`` (seed i with
+        gain set i).
+      chunk_size: pairs per dispatched chunk, rounded up to a multiple of
+        ``lanes * n_devices`` (default :data:`DEFAULT_CHUNK`, capped at the padded batch).
+      lanes: pairs per device per block (default :data:`DEFAULT_LANES`); the numerics depend
+        on it, not on the batch, the chunk size or the device count.
+      devices: ``None`` (all of ``jax.devices()``), a count, or a list of devices.
+      progress: show a tqdm bar over pairs.
+      dtype: ``jnp.float32`` or ``jnp.float64`` (needs ``jax_enable_x64``).
+      trajectories_for: ``(seed, gain_index)`` pairs re-run unbatched with ``cfg.decimate``
+        (their trajectories are not bit-identical to the batch's lanes).
+    """
+    cfg = SimConfig() if cfg is None else cfg
+    dtype = np.dtype(dtype)
+    if dtype not in (np.float32, np.float64):
+        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+    if dtype == np.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("dtype=float64 needs jax_enable_x64 (JAX_ENABLE_X64=1 or jax.config)")
+    seeds = np.asarray(seeds).reshape(-1)
+    if seeds.size == 0 or not np.issubdtype(seeds.dtype, np.integer):
+        raise ValueError("seeds must be a non-empty sequence of integers")
+    if seeds.min() < 0 or seeds.max() >= 2**31:
+        raise ValueError("seeds must satisfy 0 <= seed < 2**31")
+    if trajectories_for and cfg.decimate <= 0:
+        raise ValueError("trajectories_for needs cfg.decimate > 0 (the trajectory sampling)")
+    base, family = _resolve_scenarios(scenarios, dtype)
+    params = cast(params, dtype)
+    gains = _host_gains(params, gain_sets, dtype)
+    pair_seed, pair_gain = _pairs(seeds.astype(np.int32), jax.tree.leaves(gains)[0].shape[0], mode)
+
+    devs = _devices(devices)
+    platform = devs[0].platform
+    lanes = int(lanes or DEFAULT_LANES.get(platform, DEFAULT_LANES["gpu"]))
+    unit = lanes * len(devs)
+    chunk = int(chunk_size or DEFAULT_CHUNK.get(platform, DEFAULT_CHUNK["gpu"]))
+    chunk = -(-min(chunk, len(pair_seed)) // unit) * unit
+    cfg_b = cfg._replace(decimate=0, windows=tuple(tuple(map(float, w)) for w in cfg.windows))
+    fixed = _split((params, base), NamedSharding(Mesh(np.asarray(devs), ("batch",)), P()))
+    key = (controller, family, cfg_b, lanes, chunk // len(devs))
+    make = lambda: _program(controller, family, cfg_b, lanes)  # noqa: E731
+    with tqdm(total=len(pair_seed), unit="run", desc=controller.name, disable=not progress) as bar:
+        metrics, compile_s, run_s = _evaluate(
+            key, make, pair_seed, pair_gain, gains, fixed, devs, chunk, bar
+        )
+    cols, gain_columns = _columns(gains, pair_seed, pair_gain, metrics, cfg_b.windows)
+    cfg_t = cfg_b._replace(decimate=cfg.decimate)
+    trajs = {
+        (int(s), int(j)): _trajectory(controller, family, cfg_t, params, base, gains, s, j)
+        for s, j in trajectories_for
+    }
+    steps = len(pair_seed) * cfg_b.n_steps
+    info = dict(
+        controller=controller.name,
+        mode=mode,
+        dtype=dtype.name,
+        platform=platform,
+        n_devices=len(devs),
+        lanes=lanes,
+        chunk_size=chunk,
+        n_chunks=-(-len(pair_seed) // chunk),
+        compile_s=compile_s,
+        run_s=run_s,
+        env_steps=steps,
+        env_steps_per_s=steps / run_s,
+    )
+    return BatchResult(cols, gain_columns, metrics, trajs, info)
+
+
+def _trajectory(controller, family, cfg, params, base, gains, seed, j):
+    """One unbatched decimated re-run of (seed, gain set j); dict of numpy arrays."""
+    n = jax.tree.leaves(gains)[0].shape[0]
+    if not 0 <= j < n:
+        raise ValueError(f"trajectories_for: gain_index {j} outside [0, {n})")
+    key = ("trajectory", controller, family, cfg, _avals(params, base))
+    if key not in _CACHE:
+
+        def one(seed, g, params, base):
+            sc = sample_scenario(jax.random.key(seed), base, family)
+            return rollout(controller, params._replace(gains=g), sc, cfg)[1]
+
+        _CACHE[key] = jax.jit(one)
+    g = jax.tree.map(lambda a: a[j], gains)
+    return jax.tree.map(np.asarray, _CACHE[key](np.int32(seed), g, params, base))
