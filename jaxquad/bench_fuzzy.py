@@ -54,7 +54,7 @@ def type_reduction_throughput(
     batch: int = 4096,
     methods: Sequence[str] = METHODS,
     dtype=jnp.float32,
-    repeats: int = 50,
+    repeats: int = 200,
     grad: bool = False,
     seed: int = 0,
 ) -> list[dict]:
@@ -132,7 +132,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
     p.add_argument("--batch", type=int, default=4096)
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     p.add_argument("--dtype", choices=["float32", "float64"], default="float32")
-    p.add_argument("--repeats", type=int, default=50)
+    p.add_argument("--repeats", type=int, default=200)
     p.add_argument("--grad", action="store_true", help="time vmap(grad(y_l + y_r)) instead")
     a = p.parse_args(argv)
     if a.dtype == "float64":

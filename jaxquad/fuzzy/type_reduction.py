@@ -30,8 +30,8 @@ zero lower strengths are fine; if every *upper* strength is zero the rule base d
 and the result is ``y_l = y_r = 0`` with ``xi_l = xi_r = 0`` and zero gradients.
 XLA:CPU flushes subnormals to zero, so strengths below the smallest normal number (about
 1e-38 in float32) count as zero. Before the candidates are compared the strengths are scaled by
-the power of two nearest to the inverse geometric mean of their largest and smallest positive
-value (exact, a ``stop_gradient`` constant; the result is scale invariant), so tiny but normal
+a power of two close to the inverse geometric mean of their largest and smallest positive value
+(exact, a ``stop_gradient`` constant; the result is scale invariant), so tiny but normal
 strengths do not underflow in ``theta * w`` (which would mis-rank candidates that only tiny
 strengths carry).
 The exact methods are differentiable almost everywhere: ``d y_l / d theta_l = xi_l`` and the
@@ -131,54 +131,41 @@ def _km(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
     ``y`` carries rounding errors of order ``eps * max|theta|``, so rules within that band of
     ``y`` may sit on the wrong side of it. Each step therefore tries the band with the upper
     strength, the band with the lower strength and the plain split at ``y``, and keeps the
-    best (handing the band one fixed bound is wrong when the other strengths are tiny: ``y``
-    then moves by O(1)). The extreme consequent among the firing rules always takes its upper
-    strength, as it does at the optimum, so a ``y`` rounded just past it cannot switch every
-    rule to its lower strength. The best configuration met is returned.
+    best: handing the band one fixed bound (a tie tolerance) is wrong when the other
+    strengths are tiny, as ``y`` then moves by O(1).
     """
     m = theta.shape[-1]
     w = 0.5 * (w_a + w_b)
     den = jnp.sum(w)
     y0 = jnp.where(den > 0, jnp.sum(theta * w) / jnp.where(den > 0, den, 1.0), 0.0)
-    inf = jnp.asarray(jnp.inf, theta.dtype)
-    worst = -inf if maximize else inf
+    worst = jnp.asarray(-jnp.inf if maximize else jnp.inf, theta.dtype)
     band = 16 * jnp.finfo(theta.dtype).eps * (1 + jnp.max(jnp.abs(theta)))
-
-    if maximize:  # w_a: lower strength, below y; w_b: upper strength
-        top = jnp.max(jnp.where(w_b > 0, theta, -inf))
-
-        def configs(y):  # band upper / band lower / split at y
-            return [
-                jnp.where(theta < jnp.minimum(t, top), w_a, w_b) for t in (y - band, y + band, y)
-            ]
-    else:  # w_a: upper strength, at or below y; w_b: lower strength
-        bottom = jnp.min(jnp.where(w_a > 0, theta, inf))
-
-        def configs(y):
-            return [
-                jnp.where(theta <= jnp.maximum(t, bottom), w_a, w_b)
-                for t in (y + band, y - band, y)
-            ]
+    # the switch thresholds (band with the upper strength first) and the side taking w_a
+    if maximize:  # w_a: lower strength, below y
+        shifts, below = (-band, band, 0.0), jnp.less
+    else:  # w_a: upper strength, at or below y
+        shifts, below = (band, -band, 0.0), jnp.less_equal
 
     def value(W):
         d = jnp.sum(W)
         ok = d > 0
         return jnp.where(ok, jnp.sum(theta * W) / jnp.where(ok, d, 1.0), worst)
 
-    def pick(v1, W1, v2, W2):
-        second = (v2 > v1) if maximize else (v2 < v1)
-        return jnp.where(second, v2, v1), jnp.where(second, W2, W1)
+    def step(y):
+        best_v, best_W = worst, jnp.zeros_like(w)
+        for s in shifts:
+            W = jnp.where(below(theta, y + s), w_a, w_b)
+            v = value(W)
+            take = (v > best_v) if maximize else (v < best_v)
+            best_v, best_W = jnp.where(take, v, best_v), jnp.where(take, W, best_W)
+        return best_v, best_W
 
-    def body(_, carry):
-        y, best, W_best = carry
-        Ws = configs(y)
-        v, W = value(Ws[0]), Ws[0]
-        for W2 in Ws[1:]:
-            v, W = pick(v, W, value(W2), W2)
-        best, W_best = pick(best, W_best, v, W)
-        return jnp.where(jnp.isfinite(v), v, y), best, W_best
+    def body(_, y):
+        v, _ = step(y)
+        return jnp.where(jnp.isfinite(v), v, y)
 
-    _, _, W = jax.lax.fori_loop(0, m + 2, body, (y0, worst, jnp.zeros_like(w)))
+    y = jax.lax.fori_loop(0, m + 1, body, y0)
+    _, W = step(y)
     d = jnp.sum(W)
     return _divide(W, jnp.where(d > 0, d, 1.0))
 
@@ -198,11 +185,18 @@ _EXACT = {
 }
 
 
+#: integer type, mantissa bits and exponent bias of the float types scaled by bit arithmetic
+_FLOAT_BITS = {
+    jnp.dtype(jnp.float32): (jnp.int32, 23, 127),
+    jnp.dtype(jnp.float64): (jnp.int64, 52, 1023),
+}
+
+
 def _normalise(w_lower: Array, w_upper: Array) -> tuple[Array, Array]:
     """Rescale the strengths so that products ``theta * w`` neither underflow nor overflow.
 
-    The factor is the power of two nearest to the inverse geometric mean of the largest and
-    the smallest positive strength (1 if none is positive): exact, so in the normal range the
+    The factor is a power of two, about the inverse geometric mean of the largest and the
+    smallest positive strength (1 if none is positive): exact, so in the normal range the
     results are bit-for-bit those of the unscaled strengths, while strengths in (0, 1] of any
     spread end up within about [2^-63, 2^63] in float32 and every candidate ratio is formed
     from normal numbers. The basis vectors are invariant to the scale, which is a constant
@@ -213,8 +207,20 @@ def _normalise(w_lower: Array, w_upper: Array) -> tuple[Array, Array]:
         jnp.min(jnp.where(w_lower > 0, w_lower, big)), jnp.min(jnp.where(w_upper > 0, w_upper, big))
     )
     fires = big > 0
-    e = jnp.round(0.5 * (jnp.log2(jnp.where(fires, big, 1)) + jnp.log2(jnp.where(fires, small, 1))))
-    c = jax.lax.stop_gradient(jnp.exp2(-e))
+    dt = jnp.dtype(w_lower.dtype)
+    if dt in _FLOAT_BITS:  # exponent fields by bit arithmetic (cheaper than log2 / exp2)
+        it, mbits, bias = _FLOAT_BITS[dt]
+
+        def biased_exponent(v):
+            return jax.lax.shift_right_logical(jax.lax.bitcast_convert_type(v, it), it(mbits))
+
+        mean = (biased_exponent(big) + biased_exponent(small)) // 2
+        field = jnp.where(fires, jnp.clip(2 * bias - mean, 1, 2 * bias), bias)  # of 2**-mean
+        c = jax.lax.bitcast_convert_type(jax.lax.shift_left(field.astype(it), it(mbits)), dt)
+    else:
+        lg = jnp.log2(jnp.where(fires, big, 1)) + jnp.log2(jnp.where(fires, small, 1))
+        c = jnp.exp2(-jnp.round(0.5 * lg))
+    c = jax.lax.stop_gradient(c)
     return w_lower * c, w_upper * c
 
 
