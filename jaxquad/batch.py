@@ -60,7 +60,7 @@ __all__ = [
 ]
 
 #: pairs per device per block (the program's vmap width), by platform (GPU: not measured)
-DEFAULT_LANES = {"cpu": 32, "gpu": 4096}
+DEFAULT_LANES = {"cpu": 128, "gpu": 4096}
 #: pairs per dispatched chunk (rounded up to ``lanes * n_devices``), by platform
 DEFAULT_CHUNK = {"cpu": 1024, "gpu": 16384}
 INPUTS = ("u1", "u2", "u3", "u4")
