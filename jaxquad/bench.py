@@ -4,14 +4,16 @@ One *env-step* is one closed-loop step of one quadrotor: one controller evaluati
 IT2 adaptive fuzzy systems and 18 reaching-law estimators, i.e. 25 exact Karnik-Mendel type
 reductions, 3 + 9-rule bases; CMTC: the type-1 counterparts and super-twisting), Eq. 10 and
 the command filter, one RK4 step of the plant (4 evaluations of Eq. 6 with the time-varying
-parameters and disturbances), and the in-scan metrics update. The batch is a set of gain
-sets (slopes lambda scaled by up to +-5 %) on the paper scenario, vmapped and sharded over the
-batch axis across ``jax.devices()``. Compile and run are timed separately
-(``jit(...).lower(...).compile()``); run times are medians over ``repeats``.
+parameters and disturbances), and the in-scan metrics update. The batch is a Monte Carlo
+over seeds of the default disturbance family (:mod:`jaxquad.family`) run by the batch engine
+(:func:`jaxquad.batch.run`: chunks, blocks of ``lanes`` runs per device, all devices at once).
+Compile and run are timed separately (``lower(...).compile()``); run times are medians over
+``repeats`` warm calls.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import platform
@@ -19,7 +21,6 @@ import resource
 import statistics
 import subprocess
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
@@ -42,48 +43,41 @@ def _setup(controller: str, dtype):
 
 
 def bench_one(
-    controller="ptcm", batch=1024, steps=200, dtype=jnp.float32, repeats=3, chunk=None, dt=1e-3
+    controller="ptcm",
+    batch=1024,
+    steps=200,
+    dtype=jnp.float32,
+    repeats=3,
+    chunk=None,
+    dt=1e-3,
+    lanes=None,
 ) -> dict:
-    """Time one configuration; ``chunk`` splits the batch into sequential jitted chunks."""
-    from jaxquad.sim import SimConfig, rollout
+    """Time one configuration of :func:`jaxquad.batch.run` (a Monte Carlo over ``batch`` seeds
+    of the default disturbance family, one gain set); compile and run reported separately."""
+    from jaxquad import batch as engine
+    from jaxquad.family import DisturbanceFamily
+    from jaxquad.sim import SimConfig
 
-    ctrl, params, sc = _setup(controller, dtype)
+    ctrl, params, _ = _setup(controller, dtype)
     cfg = SimConfig(dt=dt, duration=steps * dt, windows=((0.0, steps * dt),), decimate=0)
-    chunk = min(chunk or batch, batch)
-    n_dev = len(jax.devices())
-    chunk = max(n_dev, chunk - chunk % n_dev)
-    scale = 1 + 0.05 * jnp.linspace(-1, 1, batch, dtype=dtype)
-
-    def one(s):
-        p = params._replace(gains=params.gains._replace(lam=params.gains.lam * s))
-        m, _ = rollout(ctrl, p, sc, cfg)
-        return m["rmse"][0], m["diverged"]
-
-    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("batch",))
-    shard = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
-    fn = jax.jit(jax.vmap(one), in_shardings=shard, out_shardings=shard)
-    x = jax.device_put(scale[:chunk], shard)
-    t0 = time.perf_counter()
-    compiled = fn.lower(x).compile()
-    compile_s = time.perf_counter() - t0
-    padded = jnp.pad(scale, (0, -batch % chunk), constant_values=1.0)
-    chunks = [jax.device_put(padded[i : i + chunk], shard) for i in range(0, len(padded), chunk)]
-    jax.block_until_ready(compiled(chunks[0]))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        outs = [compiled(c) for c in chunks]
-        jax.block_until_ready(outs)
-        times.append(time.perf_counter() - t0)
+    family = DisturbanceFamily()
+    kw = dict(cfg=cfg, chunk_size=chunk, lanes=lanes, progress=False, dtype=dtype)
+    seeds = np.arange(batch)
+    first = engine.run(family, ctrl, params, None, seeds, **kw)
+    times = [
+        engine.run(family, ctrl, params, None, seeds, **kw).info["run_s"] for _ in range(repeats)
+    ]
     run_s = statistics.median(times)
+    info = first.info
     return dict(
         controller=controller,
         batch=batch,
-        chunk=chunk,
+        chunk=info["chunk_size"],
+        lanes=info["lanes"],
         steps=steps,
         dtype=jnp.dtype(dtype).name,
-        devices=n_dev,
-        compile_s=round(compile_s, 2),
+        devices=info["n_devices"],
+        compile_s=round(info["compile_s"], 2),
         run_s=round(run_s, 4),
         env_steps_per_s=batch * steps / run_s,
         peak_rss_mib=round(_peak_rss_mib(), 1),
@@ -99,21 +93,22 @@ def _table(rows: list[dict]) -> str:
     for r in rows:
         lines.append(
             f"{r['controller']:5} {r['dtype']:7} {r['devices']:>3} {r['batch']:>6} "
-            f"{r['chunk']:>6} {r['steps']:>5} {r['compile_s']:>9.2f} {r['run_s']:>8.3f} "
+            f"{r['chunk']:>6} {r['lanes']:>5} {r['steps']:>5} "
+            f"{r['compile_s']:>9.2f} {r['run_s']:>8.3f} "
             f"{r['env_steps_per_s'] / 1e6:>13.3f} {r['peak_rss_mib']:>12.0f}"
         )
     return "\n".join(lines)
 
 
-def run(controllers, batches, chunks, dtypes, steps, repeats) -> list[dict]:
+def run(controllers, batches, chunks, dtypes, steps, repeats, lanes=None) -> list[dict]:
     rows = []
     for c in controllers:
         for dt in dtypes:
             for b in batches:
-                for ch in chunks or [None]:
+                for ch, ln in itertools.product(chunks or [None], lanes or [None]):
                     if ch is not None and ch > b:
                         continue
-                    r = bench_one(c, b, steps, dt, repeats, ch)
+                    r = bench_one(c, b, steps, dt, repeats, ch, lanes=ln)
                     print(_table([r]).splitlines()[-1], flush=True)
                     rows.append(r)
     return rows
@@ -151,5 +146,7 @@ if __name__ == "__main__":  # worker: one device count, rows as JSON on the last
     if "float64" in a["dtypes"]:
         jax.config.update("jax_enable_x64", True)
     dts = [jnp.float64 if d == "float64" else jnp.float32 for d in a["dtypes"]]
-    res = run(a["controllers"], a["batches"], a["chunks"], dts, a["steps"], a["repeats"])
+    res = run(
+        a["controllers"], a["batches"], a["chunks"], dts, a["steps"], a["repeats"], a.get("lanes")
+    )
     print(json.dumps(res))

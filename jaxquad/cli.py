@@ -93,6 +93,7 @@ def _bench(args) -> int:
         controllers=args.controllers,
         batches=args.batches,
         chunks=args.chunks,
+        lanes=args.lanes,
         dtypes=args.dtypes,
         steps=args.steps,
         repeats=args.repeats,
@@ -123,9 +124,10 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="closed-loop throughput, compile time, peak RSS")
     b.add_argument("--controllers", type=lambda t: t.split(","), default=["ptcm", "cmtc"])
     b.add_argument("--batches", type=_ints, default=[1, 64, 1024, 4096])
-    b.add_argument("--chunks", type=_ints, default=None, help="chunk sizes (default: whole)")
+    b.add_argument("--chunks", type=_ints, default=None, help="chunk sizes (engine default)")
+    b.add_argument("--lanes", type=_ints, default=None, help="runs per block (engine default)")
     b.add_argument("--dtypes", type=lambda t: t.split(","), default=["float32"])
-    b.add_argument("--devices", type=_ints, default=[1], help="device counts, e.g. 1,2")
+    b.add_argument("--devices", type=_ints, default=[1, 2], help="device counts, e.g. 1,2")
     b.add_argument("--steps", type=int, default=200, help="closed-loop steps per run")
     b.add_argument("--repeats", type=int, default=3)
     b.add_argument("--json", help="write the rows as JSON to this file")

@@ -253,3 +253,30 @@ def test_console_script_bad_config(tmp_path):
         [str(script), "simulate", "--config", str(cfg), "--out", str(tmp_path / "out")], tmp_path
     )
     assert_rejected(p.returncode, p.stderr, "plant.m", tmp_path, before)
+
+
+def test_bench_smoke(tmp_path):
+    """`jaxquad bench` runs end to end on a tiny configuration and writes its JSON rows."""
+    out = tmp_path / "bench.json"
+    rc = main(
+        [
+            "bench",
+            "--controllers",
+            "cmtc",
+            "--batches",
+            "4",
+            "--lanes",
+            "2",
+            "--steps",
+            "5",
+            "--repeats",
+            "1",
+            "--devices",
+            "1",
+            "--json",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 1 and rows[0]["batch"] == 4 and rows[0]["env_steps_per_s"] > 0
