@@ -26,11 +26,8 @@ devices there are N compiles of the same program, run in parallel threads.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import itertools
-import os
-import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -46,6 +43,7 @@ from jaxquad.control.params import AXES
 from jaxquad.family import DisturbanceFamily, check_family, sample_scenario
 from jaxquad.scenario import Scenario, cast, paper_scenario
 from jaxquad.sim import SimConfig, rollout
+from jaxquad.table import Table, read_csv
 
 __all__ = [
     "run",
@@ -66,7 +64,6 @@ DEFAULT_CHUNK = {"cpu": 1024, "gpu": 16384}
 INPUTS = ("u1", "u2", "u3", "u4")
 _LABELS = {"rmse": AXES, "max_abs": AXES, "chattering": INPUTS, "effort": INPUTS}
 STATS = ("mean", "median", "p95", "max")
-_INT_COLUMNS = ("seed", "gain_index", "n_runs", "n_diverged")
 _ORDER = ("rmse", "max_abs", "chattering", "effort", "saturated_steps", "samples")
 _COUNTERS = {"traces": 0, "compiles": 0}
 _CACHE: dict = {}
@@ -136,66 +133,6 @@ def _columns(gains, pair_seed, pair_gain, metrics, windows) -> tuple[dict, tuple
             parts = _expand(name, a[:, w], _LABELS.get(name))
             cols.update({f"{k}@{lab}": v for k, v in parts.items()})
     return cols, gain_columns
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class Table:
-    """A tidy column table of plain numpy arrays (no pandas)."""
-
-    data: dict[str, np.ndarray]
-
-    @property
-    def columns(self) -> tuple[str, ...]:
-        return tuple(self.data)
-
-    def __len__(self) -> int:
-        return len(next(iter(self.data.values()))) if self.data else 0
-
-    def __getitem__(self, column: str) -> np.ndarray:
-        return self.data[column]
-
-    def rows(self) -> np.ndarray:
-        """The table as a numpy structured array, one record per row."""
-        out = np.empty(len(self), dtype=[(c, a.dtype) for c, a in self.data.items()])
-        for c, a in self.data.items():
-            out[c] = a
-        return out
-
-    def to_csv(self, path) -> None:
-        """Write CSV atomically (a temp file in the same folder, then rename). Floats
-        round-trip (9 significant digits for float32, 17 for float64); bools as 0/1."""
-        cells = []
-        for a in self.data.values():
-            if a.dtype == bool or np.issubdtype(a.dtype, np.integer):
-                cells.append(np.char.mod("%d", a.astype(np.int64)))
-            else:
-                cells.append(np.char.mod("%.9g" if a.dtype == np.float32 else "%.17g", a))
-        lines = [",".join(self.columns)] + [",".join(r) for r in zip(*cells, strict=True)]
-        fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", newline="") as f:
-                f.write("\n".join(lines) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            os.unlink(tmp)
-            raise
-
-
-def read_csv(path) -> dict[str, np.ndarray]:
-    """Read a table written by :meth:`Table.to_csv`: float64 columns, except int64 for
-    ``seed``, ``gain_index``, ``n_runs``, ``n_diverged`` and bool for ``diverged``."""
-    with open(path, newline="") as f:
-        header, *body = list(csv.reader(f))
-    cols = zip(*body, strict=True) if body else [()] * len(header)
-    out = {}
-    for name, vals in zip(header, cols, strict=True):
-        if name in _INT_COLUMNS or name == "diverged":
-            out[name] = np.asarray(vals, np.int64).astype(bool if name == "diverged" else np.int64)
-        else:
-            out[name] = np.asarray(vals, np.float64)
-    return out
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
