@@ -1,0 +1,47 @@
+"""The closed loop is differentiable: reverse mode through the (checkpointed) rollout agrees
+with central finite differences, and no gradient is NaN."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxquad import PTCMParams, SimConfig, default_design, paper_scenario, ptcm, ptcm_gains, rollout
+
+F64 = jnp.float64
+
+
+def _loss_fn(remat):
+    sc = paper_scenario(F64)
+    p = PTCMParams(ptcm_gains(F64), default_design(F64))
+    cfg = SimConfig(duration=0.3, windows=((0.0, 0.3),), decimate=0, remat=remat)
+
+    def loss(lam, gamma_mu):
+        gains = p.gains._replace(lam=lam, gamma_mu=gamma_mu)
+        m, _ = rollout(ptcm(), p._replace(gains=gains), sc, cfg)
+        return jnp.sum(jnp.square(m["rmse"][0][jnp.array([0, 4, 5])]))
+
+    return loss, p.gains
+
+
+def test_rollout_gradient_matches_central_differences():
+    loss, g0 = _loss_fn(remat=True)
+    grads = jax.jit(jax.grad(loss, argnums=(0, 1)))(g0.lam, g0.gamma_mu)
+    for leaf in grads:
+        assert np.all(np.isfinite(leaf))
+    f = jax.jit(loss)
+    for arg, i in ((0, 4), (0, 0), (1, 5)):
+        x = [g0.lam, g0.gamma_mu]
+        h = 1e-5 * max(1.0, float(x[arg][i]))
+        plus, minus = list(x), list(x)
+        plus[arg] = x[arg].at[i].add(h)
+        minus[arg] = x[arg].at[i].add(-h)
+        fd = (f(*plus) - f(*minus)) / (2 * h)
+        np.testing.assert_allclose(grads[arg][i], fd, rtol=1e-4, atol=1e-10)
+
+
+def test_remat_does_not_change_the_gradient():
+    loss_r, g0 = _loss_fn(remat=True)
+    loss_p, _ = _loss_fn(remat=False)
+    gr = jax.jit(jax.grad(loss_r))(g0.lam, g0.gamma_mu)
+    gp = jax.jit(jax.grad(loss_p))(g0.lam, g0.gamma_mu)
+    np.testing.assert_allclose(gr, gp, rtol=1e-9, atol=1e-14)
