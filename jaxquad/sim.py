@@ -79,9 +79,11 @@ def rollout(controller: Controller, params, sc: Scenario, cfg: SimConfig):
             obs = obs + sc.noise_std * jax.random.normal(key, (12,), dtype)
         u, ctrl, aux = controller.step(params, carry.ctrl, obs, t, sc.reference, dt)
         X = plant_step(sc, t, carry.X, u, dt)
-        ok = carry.alive & _healthy(X, aux["e"], u, cfg)
+        # tracking error of the true state (the controller saw ``obs``): X_d - X
+        e = aux["e"] + (obs - carry.X)[:6] if cfg.noise else aux["e"]
+        ok = carry.alive & _healthy(X, e, u, cfg)
         live = carry.alive
-        acc = metrics_update(carry.acc, windows, t, aux["e"], u, carry.u_prev, aux["sat"], live, dt)
+        acc = metrics_update(carry.acc, windows, t, e, u, carry.u_prev, aux["sat"], live, dt)
         keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)  # noqa: E731
         nxt = Carry(
             X=keep(X, carry.X),
@@ -91,9 +93,7 @@ def rollout(controller: Controller, params, sc: Scenario, cfg: SimConfig):
             alive=ok,
             t_div=jnp.where(live & ~ok, t + dt, carry.t_div),
         )
-        out = dict(
-            t=t, X=carry.X, u=u, e=aux["e"], s=aux["s"], phi_d=aux["phi_d"], theta_d=aux["theta_d"]
-        )
+        out = dict(t=t, X=carry.X, u=u, e=e, s=aux["s"], phi_d=aux["phi_d"], theta_d=aux["theta_d"])
         return nxt, out
 
     if cfg.remat:

@@ -199,3 +199,24 @@ def test_metrics_match_numpy_recomputation(compiled):
     assert np.all(m["max_abs"][1] <= m["max_abs"][0])
     assert np.all(m["chattering"][1] * 1.0 <= m["chattering"][0] * 2.0 + 1e-12)
     assert not bool(m["diverged"]) and m["t_diverged"] == np.inf
+
+
+def test_measurement_noise_metrics_use_the_true_error():
+    """With noise on, the controller sees X + noise but the metrics and the trajectory's e are
+    X_d - X of the true state (checked against the reference recomputed in NumPy)."""
+    from jaxquad.reference import reference
+
+    dt = jnp.float64
+    sc = paper_scenario(dt)._replace(noise_std=jnp.asarray([1e-3] * 6 + [0.0] * 6, dt))
+    p = PTCMParams(ptcm_gains(dt), default_design(dt))
+    cfg = SimConfig(duration=0.2, windows=((0.0, 0.2),), decimate=1, noise=True)
+    m, tr = jax.jit(lambda p, s: rollout(ptcm(), p, s, cfg))(p, sc)
+    pos = np.asarray(jax.vmap(lambda t: reference(sc.reference, t)[0])(tr["t"]))
+    e = np.asarray(tr["e"])
+    X = np.asarray(tr["X"])
+    for i in (0, 3, 4, 5):  # z, psi, x, y: reference known in closed form
+        np.testing.assert_allclose(e[:, i], pos[:, i] - X[:, i], atol=1e-12)
+    np.testing.assert_allclose(m["rmse"][0, 4], np.sqrt(np.mean(e[:, 4] ** 2)), rtol=1e-9)
+    quiet = cfg._replace(noise=False)
+    m0, _ = jax.jit(lambda p, s: rollout(ptcm(), p, s, quiet))(p, sc)
+    assert not np.allclose(m0["rmse"], m["rmse"])  # the noise did reach the controller
