@@ -38,8 +38,7 @@ def _setup(controller: str, dtype):
     from jaxquad.simulate import build
 
     cfg = load_config(None, {"sim.dtype": "float64" if dtype == jnp.float64 else "float32"})
-    ctrl, params = build(controller, cfg)
-    return ctrl, params, cfg.scenario()
+    return build(controller, cfg)
 
 
 def bench_one(
@@ -58,7 +57,7 @@ def bench_one(
     from jaxquad.family import DisturbanceFamily
     from jaxquad.sim import SimConfig
 
-    ctrl, params, _ = _setup(controller, dtype)
+    ctrl, params = _setup(controller, dtype)
     cfg = SimConfig(dt=dt, duration=steps * dt, windows=((0.0, steps * dt),), decimate=0)
     family = DisturbanceFamily()
     kw = dict(cfg=cfg, chunk_size=chunk, lanes=lanes, progress=False, dtype=dtype)

@@ -39,7 +39,7 @@ def _check_out_dir(path: str) -> Path:
 
 def _simulate(args) -> int:
     from jaxquad.config import load_config
-    from jaxquad.simulate import CONTROLLERS, simulate, write_outputs
+    from jaxquad.simulate import CONTROLLERS, metrics_json, simulate, window_name, write_outputs
 
     cfg = load_config(
         args.config, {"sim.duration": args.duration, "sim.dt": args.dt, "sim.dtype": args.dtype}
@@ -54,8 +54,6 @@ def _simulate(args) -> int:
         )
         results[name] = simulate(name, cfg)
     written = write_outputs(out, results)
-    from jaxquad.simulate import metrics_json, window_name
-
     for name, (metrics, traj) in results.items():
         m = metrics_json(metrics, traj["windows"])
         w = window_name(tuple(traj["windows"][-1]))

@@ -16,6 +16,9 @@ import jax.numpy as jnp
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from jaxquad.control.params import (
+    DESIGN_DEFAULTS,
+    TABLE2_CMTC,
+    TABLE2_PTCM,
     CMTCGains,
     FuzzyDesign,
     PTCMGains,
@@ -25,6 +28,7 @@ from jaxquad.control.params import (
     ptcm_gains,
 )
 from jaxquad.disturbance import Disturbance, Variation
+from jaxquad.fuzzy import METHODS
 from jaxquad.plant import PlantParams
 from jaxquad.reference import INITIAL_X, HelixReference
 from jaxquad.scenario import Scenario, cast, paper_scenario
@@ -97,15 +101,15 @@ def _positive(name):
 
 
 class PTCMSection(_M):
-    lam: Vec6 = [48, 20, 20, 10, 5, 5]
-    gamma_f: Vec6 = [5, 6, 8, 6, 2, 2]
-    gamma_g: Vec6 = [0.0011, 0.0014, 0.0016, 0.0012, 0.0015, 0.0015]
-    gamma_eta: Vec6 = [70, 20, 25, 65, 10, 5]
-    gamma_alpha: Vec6 = [140, 20, 15, 80, 20, 10]
-    gamma_mu: Vec6 = [178, 145, 110, 64, 92, 80]
-    N: Vec6 = [0.11, 0.78, 0.18, 0.12, 0.08, 0.15]
+    lam: Vec6 = list(TABLE2_PTCM["lam"])
+    gamma_f: Vec6 = list(TABLE2_PTCM["gamma_f"])
+    gamma_g: Vec6 = list(TABLE2_PTCM["gamma_g"])
+    gamma_eta: Vec6 = list(TABLE2_PTCM["gamma_eta"])
+    gamma_alpha: Vec6 = list(TABLE2_PTCM["gamma_alpha"])
+    gamma_mu: Vec6 = list(TABLE2_PTCM["gamma_mu"])
+    N: Vec6 = list(TABLE2_PTCM["N"])
     vartheta: Vec6 | None = None  # default N / 10
-    type_reduction: Literal["exact", "exact_sort", "nie_tan", "km"] = "exact"
+    type_reduction: Literal[METHODS] = "exact"
     g_floor: Annotated[float, Field(ge=0)] = 0.0
 
     @field_validator("N")
@@ -121,12 +125,12 @@ class PTCMSection(_M):
 
 
 class CMTCSection(_M):
-    lam: Vec6 = [14, 4, 4, 14, 16, 16]
-    gamma_f: Vec6 = [5, 5, 10, 5, 2, 2]
-    gamma_g: Vec6 = [0.0011, 0.0014, 0.0016, 0.0012, 0.0015, 0.0015]
-    alpha: Vec6 = [1.5, 0.2, 0.5, 0.6, 0.1, 0.6]
-    beta: Vec6 = [2, 0.4, 0.5, 0.5, 0.3, 0.4]
-    vartheta: Vec6 = [0.05] * 6
+    lam: Vec6 = list(TABLE2_CMTC["lam"])
+    gamma_f: Vec6 = list(TABLE2_CMTC["gamma_f"])
+    gamma_g: Vec6 = list(TABLE2_CMTC["gamma_g"])
+    alpha: Vec6 = list(TABLE2_CMTC["alpha"])
+    beta: Vec6 = list(TABLE2_CMTC["beta"])
+    vartheta: Vec6 = list(TABLE2_CMTC["vartheta"])
     st_form: Literal["standard", "literal"] = "standard"
     gravity_prior: bool = False
     g_floor: Annotated[float, Field(ge=0)] = 0.0
@@ -137,13 +141,15 @@ class CMTCSection(_M):
 
 
 class DesignSection(_M):
-    edot_scale: Vec6 = [0.5, 1.0, 1.0, 0.5, 0.5, 0.5]
-    s_scale: Vec6 = [0.11, 0.78, 0.18, 0.12, 0.08, 0.15]
-    att_scale: Annotated[list[Pos], Field(min_length=2, max_length=2)] = [0.3, 0.3]
-    sigma_lo: Annotated[float, Field(gt=0)] = 0.5
-    sigma_hi: Annotated[float, Field(gt=0)] = 0.7
-    filter_omega: Pos = 40.0
-    filter_zeta: Pos = 1.0
+    edot_scale: Vec6 = list(DESIGN_DEFAULTS["edot_scale"])
+    s_scale: Vec6 = list(DESIGN_DEFAULTS["s_scale"])
+    att_scale: Annotated[list[Pos], Field(min_length=2, max_length=2)] = list(
+        DESIGN_DEFAULTS["att_scale"]
+    )
+    sigma_lo: Annotated[float, Field(gt=0)] = DESIGN_DEFAULTS["sigma_lo"]
+    sigma_hi: Annotated[float, Field(gt=0)] = DESIGN_DEFAULTS["sigma_hi"]
+    filter_omega: Pos = DESIGN_DEFAULTS["filter_omega"]
+    filter_zeta: Pos = DESIGN_DEFAULTS["filter_zeta"]
 
     _pos = field_validator("edot_scale", "s_scale")(
         classmethod(lambda cls, v: _positive("the scales")(v))
@@ -195,10 +201,11 @@ class Config(_M):
 
     def ptcm_gains(self) -> PTCMGains:
         p, dt = self.ptcm, self.dtype
-        vt = p.vartheta if p.vartheta is not None else [0.1 * n for n in p.N]
+        N = jnp.asarray(p.N, dt)
+        vt = jnp.asarray(p.vartheta, dt) if p.vartheta is not None else 0.1 * N  # as ptcm_gains
         return ptcm_gains(dt)._replace(
             **{f: jnp.asarray(getattr(p, f), dt) for f in PTCMGains._fields if f != "vartheta"},
-            vartheta=jnp.asarray(vt, dt),
+            vartheta=vt,
         )
 
     def cmtc_gains(self) -> CMTCGains:

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from jaxquad.control.ptcm import Controller
+from jaxquad.control.core import Controller
 from jaxquad.integrate import plant_step
 from jaxquad.metrics import metrics_finalize, metrics_init, metrics_update
 from jaxquad.scenario import Scenario
@@ -109,15 +109,20 @@ def rollout(controller: Controller, params, sc: Scenario, cfg: SimConfig):
         jnp.asarray(jnp.inf, dtype),
     )
     n = cfg.n_steps
+
+    def advance(c, k):
+        return step(c, k)[0], None
+
     if cfg.decimate <= 0:
-        carry, _ = jax.lax.scan(lambda c, k: (step(c, k)[0], None), carry0, jnp.arange(n))
+        carry, _ = jax.lax.scan(advance, carry0, jnp.arange(n))
         traj = None
     else:
         k = cfg.decimate
 
-        def block(c, base):
-            c, outs = jax.lax.scan(step, c, base + jnp.arange(k))
-            return c, jax.tree.map(lambda a: a[0], outs)
+        def block(c, base):  # record the first step of each block only
+            c, out = step(c, base)
+            c, _ = jax.lax.scan(advance, c, base + jnp.arange(1, k))
+            return c, out
 
         carry, traj = jax.lax.scan(block, carry0, jnp.arange(0, n, k))
     metrics = metrics_finalize(carry.acc, windows, dt)

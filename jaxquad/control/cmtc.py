@@ -17,9 +17,9 @@ from jax import Array
 
 from jaxquad.control import core
 from jaxquad.control.command_filter import filter_init
+from jaxquad.control.core import Controller
 from jaxquad.control.params import CMTCGains, FuzzyDesign
-from jaxquad.control.ptcm import Controller
-from jaxquad.control.sliding import latch_tr, safe_sqrt_abs, sliding_surface
+from jaxquad.control.sliding import safe_sqrt_abs
 
 __all__ = ["CMTCParams", "CMTCState", "cmtc"]
 
@@ -53,11 +53,11 @@ def cmtc(st_form: str = "standard", g_floor: float = 0.0) -> Controller:
 
     def step(params: CMTCParams, st: CMTCState, X: Array, t: Array, ref, dt: Array):
         g, d = params.gains, params.design
-        err = core.errors(ref, st.cf, X, t)
-        s = sliding_surface(err.e, err.e_dot, g.lam)
+        err, s, tr, latched = core.surfaces(
+            ref, st.cf, X, t, g.lam, st.s_prev, st.tr, st.latched, g.vartheta
+        )
         ad = st.adaptive
         ap = core.approximate(d, ad, err.e_dot, X, False, "exact")
-        tr, latched = latch_tr(t, s, jnp.where(t > 0, st.s_prev, s), st.tr, st.latched, g.vartheta)
         sgn = jnp.sign(s)
         if st_form == "standard":
             v_st = -g.alpha * st.w - g.beta * safe_sqrt_abs(s) * sgn
@@ -66,7 +66,7 @@ def cmtc(st_form: str = "standard", g_floor: float = 0.0) -> Controller:
             v_st = -g.alpha * st.w - g.beta * safe_sqrt_abs(s)
             w = st.w + dt * jnp.where(latched, 0.0, sgn)
         num = err.xdd_d + g.lam * err.e_dot - ap.f_hat - v_st
-        al = core.allocate(d, ad, ap, err, num, X, st.cf, dt, g_floor)
+        al = core.allocate(d, ad, ap, num, X, st.cf, dt, g_floor)
         new = CMTCState(
             adaptive=core.adapt(ad, g.gamma_f, g.gamma_g, s, ap, al.u, dt),
             w=w,
@@ -75,7 +75,6 @@ def cmtc(st_form: str = "standard", g_floor: float = 0.0) -> Controller:
             s_prev=s,
             cf=al.cf_next,
         )
-        aux = dict(s=s, e=err.e, phi_d=al.phi_d, theta_d=al.theta_d, sat=al.saturated, u56=al.u[4:])
-        return al.u[:4], new, aux
+        return al.u[:4], new, core.step_aux(s, err, al)
 
     return Controller(init, step, "cmtc")

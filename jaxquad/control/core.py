@@ -22,18 +22,39 @@ from jax import Array
 
 from jaxquad.control.command_filter import filter_accel, filter_advance
 from jaxquad.control.params import FuzzyDesign
-from jaxquad.control.sliding import safe_divide
+from jaxquad.control.sliding import latch_tr, safe_divide, sliding_surface
 from jaxquad.fuzzy import IT2Gaussian, gaussian, it2_gaussian, type_reduce_basis
 from jaxquad.fuzzy import weighted_average_basis as t1_basis
 from jaxquad.reference import HelixReference, desired_attitude, reference
 
-__all__ = ["Adaptive", "init_adaptive", "Errors", "errors", "Approx", "approximate", "allocate"]
+__all__ = [
+    "Controller",
+    "Adaptive",
+    "init_adaptive",
+    "Errors",
+    "errors",
+    "surfaces",
+    "Approx",
+    "approximate",
+    "allocate",
+    "adapt",
+    "step_aux",
+]
 
 # inputs of the two-input f_hat of phi, theta, psi (Section 5): (e3', e4'), (e2', e4'), (e2', e3')
 _PAIR_A = jnp.array([2, 1, 1])
 _PAIR_B = jnp.array([3, 3, 2])
 _SINGLE = jnp.array([0, 4, 5])  # axes of the one-input f_hat: z, x, y
 _ATT = jnp.array([1, 2, 3])
+
+
+class Controller(NamedTuple):
+    """A controller as a pair of pure functions (optax-style): ``init(params, x0) -> state``,
+    ``step(params, state, X, t, ref, dt) -> (u, state, aux)``."""
+
+    init: object
+    step: object
+    name: str
 
 
 class Adaptive(NamedTuple):
@@ -68,6 +89,17 @@ def errors(ref: HelixReference, cf: Array, X: Array, t: Array) -> Errors:
     pos = pos.at[1:3].set(cf[:, 0])
     vel = vel.at[1:3].set(cf[:, 1])
     return Errors(pos - X[:6], vel - X[6:], acc, pos)
+
+
+def surfaces(ref, cf, X, t, lam, s_prev, tr, latched, vartheta):
+    """Errors, sliding surfaces (Eq. 14) and the t^r latch (Eq. 19) of one step.
+
+    Returns ``(errors, s, tr, latched)``; at t = 0 there is no previous surface to cross.
+    """
+    err = errors(ref, cf, X, t)
+    s = sliding_surface(err.e, err.e_dot, lam)
+    tr, latched = latch_tr(t, s, jnp.where(t > 0, s_prev, s), tr, latched, vartheta)
+    return err, s, tr, latched
 
 
 def _grades(x: Array, sets: IT2Gaussian, rng: Array, type2: bool):
@@ -126,7 +158,6 @@ def allocate(
     design: FuzzyDesign,
     ad: Adaptive,
     ap: Approx,
-    err: Errors,
     num: Array,
     X: Array,
     cf: Array,
@@ -158,3 +189,8 @@ def adapt(ad: Adaptive, gamma_f: Array, gamma_g: Array, s: Array, ap: Approx, u:
         theta_g1=ad.theta_g1 - dt * gamma_g[0] * s[0] * u[0] * ap.xi_g1,
         theta_g=ad.theta_g + dt * dg,
     )
+
+
+def step_aux(s: Array, err: Errors, al: Allocation) -> dict:
+    """Per-step outputs the rollout records (both controllers)."""
+    return dict(s=s, e=err.e, phi_d=al.phi_d, theta_d=al.theta_d, sat=al.saturated, u56=al.u[4:])

@@ -22,6 +22,9 @@ __all__ = [
     "cmtc_gains",
     "default_design",
     "AXES",
+    "TABLE2_PTCM",
+    "TABLE2_CMTC",
+    "DESIGN_DEFAULTS",
 ]
 
 AXES = ("z", "phi", "theta", "psi", "x", "y")
@@ -78,34 +81,51 @@ def _a(v, dtype):
     return jnp.asarray(v, dtype)
 
 
+#: Table 2, PTCM column (the one source of these numbers; config defaults read them too)
+TABLE2_PTCM = dict(
+    lam=(48, 20, 20, 10, 5, 5),
+    gamma_f=(5, 6, 8, 6, 2, 2),
+    gamma_g=(0.0011, 0.0014, 0.0016, 0.0012, 0.0015, 0.0015),
+    gamma_eta=(70, 20, 25, 65, 10, 5),
+    gamma_alpha=(140, 20, 15, 80, 20, 10),
+    gamma_mu=(178, 145, 110, 64, 92, 80),
+    N=(0.11, 0.78, 0.18, 0.12, 0.08, 0.15),
+)
+#: Table 2, CMTC column, plus the t^r vicinity of the literal super-twisting form
+TABLE2_CMTC = dict(
+    lam=(14, 4, 4, 14, 16, 16),
+    gamma_f=(5, 5, 10, 5, 2, 2),
+    gamma_g=TABLE2_PTCM["gamma_g"],
+    alpha=(1.5, 0.2, 0.5, 0.6, 0.1, 0.6),
+    beta=(2, 0.4, 0.5, 0.5, 0.3, 0.4),
+    vartheta=(0.05,) * 6,
+)
+#: our membership-function and command-filter choices (README, "Membership functions")
+DESIGN_DEFAULTS = dict(
+    edot_scale=(0.5, 1.0, 1.0, 0.5, 0.5, 0.5),
+    s_scale=TABLE2_PTCM["N"],
+    att_scale=(0.3, 0.3),
+    sigma_lo=0.5,
+    sigma_hi=0.7,
+    filter_omega=40.0,
+    filter_zeta=1.0,
+)
+
+
 def ptcm_gains(dtype=jnp.float32) -> PTCMGains:
     """The PTCM column of Table 2; ``vartheta = N / 10`` (our choice, documented)."""
-    N = _a([0.11, 0.78, 0.18, 0.12, 0.08, 0.15], dtype)
-    return PTCMGains(
-        lam=_a([48, 20, 20, 10, 5, 5], dtype),
-        gamma_f=_a([5, 6, 8, 6, 2, 2], dtype),
-        gamma_g=_a([0.0011, 0.0014, 0.0016, 0.0012, 0.0015, 0.0015], dtype),
-        gamma_eta=_a([70, 20, 25, 65, 10, 5], dtype),
-        gamma_alpha=_a([140, 20, 15, 80, 20, 10], dtype),
-        gamma_mu=_a([178, 145, 110, 64, 92, 80], dtype),
-        N=N,
-        vartheta=0.1 * N,
-    )
+    g = {k: _a(v, dtype) for k, v in TABLE2_PTCM.items()}
+    return PTCMGains(**g, vartheta=0.1 * g["N"])
 
 
 def cmtc_gains(dtype=jnp.float32) -> CMTCGains:
     """The CMTC column of Table 2."""
-    return CMTCGains(
-        lam=_a([14, 4, 4, 14, 16, 16], dtype),
-        gamma_f=_a([5, 5, 10, 5, 2, 2], dtype),
-        gamma_g=_a([0.0011, 0.0014, 0.0016, 0.0012, 0.0015, 0.0015], dtype),
-        alpha=_a([1.5, 0.2, 0.5, 0.6, 0.1, 0.6], dtype),
-        beta=_a([2, 0.4, 0.5, 0.5, 0.3, 0.4], dtype),
-        vartheta=_a([0.05] * 6, dtype),
-    )
+    return CMTCGains(**{k: _a(v, dtype) for k, v in TABLE2_CMTC.items()})
 
 
-def _sets(scale, dtype, lo=0.5, hi=0.7) -> IT2Gaussian:
+def _sets(
+    scale, dtype, lo=DESIGN_DEFAULTS["sigma_lo"], hi=DESIGN_DEFAULTS["sigma_hi"]
+) -> IT2Gaussian:
     """Three IT2 Gaussians (negative, zero, positive) per row with uncertain sigma."""
     scale = jnp.asarray(scale, dtype)[:, None]
     centers = scale * jnp.asarray([-1.0, 0.0, 1.0], dtype)
@@ -123,9 +143,8 @@ def default_design(
     1/m)``; ``theta_f0`` is zero, or ``-g`` for f1_hat with ``gravity_prior``.
     """
     p = plant or PlantParams()
-    edot_scale = [0.5, 1.0, 1.0, 0.5, 0.5, 0.5]
-    s_scale = [0.11, 0.78, 0.18, 0.12, 0.08, 0.15]  # = N_i of Table 2
-    att_scale = [0.3, 0.3]
+    dd = DESIGN_DEFAULTS
+    edot_scale, s_scale, att_scale = dd["edot_scale"], dd["s_scale"], dd["att_scale"]
     g = float(p.g)
     return FuzzyDesign(
         edot=_sets(edot_scale, dtype),
@@ -141,6 +160,6 @@ def default_design(
             dtype,
         ),
         theta_sm0=_a([0.0, 0.0, 0.0], dtype),
-        filter_omega=_a(40.0, dtype),
-        filter_zeta=_a(1.0, dtype),
+        filter_omega=_a(dd["filter_omega"], dtype),
+        filter_zeta=_a(dd["filter_zeta"], dtype),
     )

@@ -20,11 +20,12 @@ from jax import Array
 
 from jaxquad.control import core
 from jaxquad.control.command_filter import filter_init
+from jaxquad.control.core import Controller
 from jaxquad.control.params import FuzzyDesign, PTCMGains
-from jaxquad.control.sliding import h_reach, latch_tr, sliding_surface
+from jaxquad.control.sliding import h_reach
 from jaxquad.fuzzy import it2_gaussian
 
-__all__ = ["PTCMState", "PTCMParams", "ptcm"]
+__all__ = ["Controller", "PTCMState", "PTCMParams", "ptcm"]
 
 
 class PTCMParams(NamedTuple):
@@ -39,14 +40,6 @@ class PTCMState(NamedTuple):
     latched: Array  # (6,) bool
     s_prev: Array  # (6,)
     cf: Array  # (2, 2) command filter
-
-
-class Controller(NamedTuple):
-    """A controller as a pair of pure functions (optax-style)."""
-
-    init: object
-    step: object
-    name: str
 
 
 def ptcm(method: str = "exact", g_floor: float = 0.0) -> Controller:
@@ -67,22 +60,22 @@ def ptcm(method: str = "exact", g_floor: float = 0.0) -> Controller:
 
     def step(params: PTCMParams, st: PTCMState, X: Array, t: Array, ref, dt: Array):
         g, d = params.gains, params.design
-        err = core.errors(ref, st.cf, X, t)
-        s = sliding_surface(err.e, err.e_dot, g.lam)
+        err, s, tr, latched = core.surfaces(
+            ref, st.cf, X, t, g.lam, st.s_prev, st.tr, st.latched, g.vartheta
+        )
         ad = st.adaptive
         ap = core.approximate(d, ad, err.e_dot, X, True, method)
-        tr, latched = latch_tr(t, s, jnp.where(t > 0, st.s_prev, s), st.tr, st.latched, g.vartheta)
         # IT2-AFRSMS (Eq. 29): one firing interval per axis, three consequent vectors
         lo, up = it2_gaussian(jnp.clip(s, -d.s_range, d.s_range)[:, None], d.s)
         xi = core.fuzzy_basis(st.theta_sm, lo, up, True, method)  # (3, 6, 3)
         k = jnp.sum(xi * st.theta_sm, -1)  # (3, 6)
-        h_abs = jnp.abs(h_reach(s, g.N))
-        regress = jnp.stack([h_abs, tr, jnp.abs(s)])  # (3, 6)
+        h_abs, s_abs = jnp.abs(h_reach(s, g.N)), jnp.abs(s)
+        regress = jnp.stack([h_abs, tr, s_abs])  # (3, 6): |h(s)|, t^r, |s| of Eq. 29
         u_sm = jnp.sum(k * regress, 0)
         num = err.xdd_d + g.lam * err.e_dot - ap.f_hat - u_sm
-        al = core.allocate(d, ad, ap, err, num, X, st.cf, dt, g_floor)
+        al = core.allocate(d, ad, ap, num, X, st.cf, dt, g_floor)
         gam = jnp.stack([g.gamma_eta, g.gamma_alpha, g.gamma_mu])
-        dtheta = -(gam * s * jnp.stack([h_abs, tr, s * jnp.sign(s)]))[:, :, None] * xi
+        dtheta = -(gam * s * regress)[:, :, None] * xi  # Eq. 32: s^2 sign(s) = s |s|
         new = PTCMState(
             adaptive=core.adapt(ad, g.gamma_f, g.gamma_g, s, ap, al.u, dt),
             theta_sm=st.theta_sm + dt * dtheta,
@@ -91,7 +84,6 @@ def ptcm(method: str = "exact", g_floor: float = 0.0) -> Controller:
             s_prev=s,
             cf=al.cf_next,
         )
-        aux = dict(s=s, e=err.e, phi_d=al.phi_d, theta_d=al.theta_d, sat=al.saturated, u56=al.u[4:])
-        return al.u[:4], new, aux
+        return al.u[:4], new, core.step_aux(s, err, al)
 
     return Controller(init, step, "ptcm")
