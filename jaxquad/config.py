@@ -12,6 +12,7 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
+import jax
 import jax.numpy as jnp
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
@@ -168,7 +169,13 @@ class Config(_M):
     # --- pytrees -----------------------------------------------------------------------
     @property
     def dtype(self):
-        return jnp.float64 if self.sim.dtype == "float64" else jnp.float32
+        """The configured float type; ``float64`` switches on ``jax_enable_x64`` (without it
+        JAX would silently build float32 arrays)."""
+        if self.sim.dtype == "float64":
+            if not jax.config.jax_enable_x64:
+                jax.config.update("jax_enable_x64", True)
+            return jnp.float64
+        return jnp.float32
 
     def scenario(self) -> Scenario:
         dt, d, r = self.dtype, self.disturbance, self.reference

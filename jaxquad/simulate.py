@@ -65,8 +65,6 @@ def sim_config(cfg: Config) -> SimConfig:
 def simulate(name: str, cfg: Config) -> tuple[dict, dict]:
     """Run controller ``name`` on the configured scenario; returns (metrics, trajectory) as
     NumPy. The trajectory also carries the reference ``X_d`` (6,) at each sample time."""
-    if cfg.dtype.__name__ == "float64" and not jax.config.jax_enable_x64:
-        jax.config.update("jax_enable_x64", True)
     controller, params = build(name, cfg)
     sc = cfg.scenario()
     scfg = sim_config(cfg)
