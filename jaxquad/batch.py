@@ -5,8 +5,10 @@ set outermost; ``mode="zip"``: seed i with gain set i) and evaluates them chunk 
 Each chunk's pair axis is laid out over a 1-D ``Mesh`` of devices (``device_put`` with a
 ``NamedSharding``); every device runs one single-device program on its shard, all devices at
 once (asynchronous dispatch). In that program a ``lax.map`` walks blocks of exactly ``lanes``
-pairs, each block a ``vmap`` of the unbatched :func:`~jaxquad.sim.rollout` on a scenario
-drawn from its seed (:func:`~jaxquad.family.sample_scenario`). The last chunk is padded with
+pairs; each block draws its scenarios from their seeds (:func:`~jaxquad.family.sample_scenario`)
+and runs them as *one* :func:`~jaxquad.sim.rollout` in the lanes layout (every per-run
+quantity an (..., lanes) array, lanes innermost; see :mod:`jaxquad.sim`), which XLA:CPU
+vectorises far better than a ``vmap`` of the rollout. The last chunk is padded with
 copies of the first pair. Several CPU devices need
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` set before jax is imported; the same
 code serves one or several GPUs.
@@ -55,6 +57,8 @@ __all__ = [
     "cache_info",
     "DEFAULT_LANES",
     "DEFAULT_CHUNK",
+    "to_lanes",
+    "from_lanes",
 ]
 
 #: pairs per device per block (the program's vmap width), by platform (GPU: not measured)
@@ -223,18 +227,32 @@ def _avals(*trees):
     return tuple((jax.tree.structure(t), tuple(map(leaf, jax.tree.leaves(t)))) for t in trees)
 
 
-def _program(controller, family, cfg, lanes):
-    """Single-device program: ``lax.map`` over ``lanes``-wide vmapped blocks of rollouts."""
+def to_lanes(tree, shared=None):
+    """Batch-engine layout (:mod:`jaxquad.sim`, "Lanes"): leaves of ``tree`` (L, ...) become
+    (..., L); leaves of ``shared`` (the same for every lane) get a trailing axis of 1."""
+    lanes = jax.tree.map(lambda a: jnp.moveaxis(a, 0, -1), tree)
+    return lanes if shared is None else (lanes, jax.tree.map(lambda a: a[..., None], shared))
 
-    def pair(seed, gains, params, base):
-        sc = sample_scenario(jax.random.key(seed), base, family)
-        return rollout(controller, params._replace(gains=gains), sc, cfg)[0]
+
+def from_lanes(tree):
+    """Inverse of :func:`to_lanes` for per-lane leaves: (..., L) -> (L, ...)."""
+    return jax.tree.map(lambda a: jnp.moveaxis(a, -1, 0), tree)
+
+
+def _program(controller, family, cfg, lanes):
+    """Single-device program: ``lax.map`` over blocks of ``lanes`` pairs, each block one
+    rollout in the lanes layout (every per-run quantity an (..., lanes) array)."""
+
+    def block(seeds, gains, params, base):
+        sc = jax.vmap(lambda k: sample_scenario(jax.random.key(k), base, family))(seeds)
+        sc, design = to_lanes(sc, params.design)
+        p = params._replace(gains=to_lanes(gains), design=design)
+        return from_lanes(rollout(controller, p, sc, cfg)[0])
 
     def local(seeds, gains, params, base):
         _COUNTERS["traces"] += 1
         n = seeds.shape[0]
         blocks = lambda a: a.reshape((n // lanes, lanes, *a.shape[1:]))  # noqa: E731
-        block = jax.vmap(pair, (0, 0, None, None))
         xs = (blocks(seeds), jax.tree.map(blocks, gains))
         out = jax.lax.map(lambda b: block(*b, params, base), xs)
         return jax.tree.map(lambda a: a.reshape((n, *a.shape[2:])), out)

@@ -21,7 +21,9 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
+from jaxquad import fastmath as fm
 from jaxquad.plant import PlantParams
+from jaxquad.unrolled import axis_sum
 
 __all__ = [
     "Disturbance",
@@ -92,24 +94,24 @@ def default_disturbance(dtype=jnp.float32) -> Disturbance:
 
 def gust_signal(dist: Disturbance, t: Array) -> Array:
     """D(t): sum of sinusoids plus 1-cosine gusts ``A/2 (1 - cos(2 pi (t - t0) / T))``."""
-    turb = jnp.sum(dist.sin_amp * jnp.sin(dist.sin_freq * t + dist.sin_phase))
+    turb = axis_sum(dist.sin_amp * fm.sin(dist.sin_freq * t + dist.sin_phase), 0)
     tau = (t - dist.gust_t0) / dist.gust_dur
     inside = (tau >= 0) & (tau <= 1)
-    gust = jnp.where(inside, 0.5 * dist.gust_amp * (1 - jnp.cos(2 * jnp.pi * tau)), 0.0)
-    return turb + jnp.sum(gust)
+    gust = jnp.where(inside, 0.5 * dist.gust_amp * (1 - fm.cos(2 * jnp.pi * tau)), 0.0)
+    return turb + axis_sum(gust, 0)
 
 
 def disturbances(dist: Disturbance, t: Array, state: Array) -> Array:
     """d1..d6 of Section 5 at time t for state (12,); returns (6,)."""
     D = gust_signal(dist, t)
-    s14 = dist.d14_amp * jnp.sin(dist.d14_freq * t + dist.d14_phase)
+    s14 = dist.d14_amp * fm.sin(dist.d14_freq * t + dist.d14_phase)
     att = dist.damping * state[1:4]
     return jnp.stack([s14[0], D - att[0], D - att[1], s14[1] - att[2], D, D])
 
 
 def true_params(nominal: PlantParams, var: Variation, t: Array) -> PlantParams:
     """Plant parameters at time t: Table 1 values plus the Section 5 variations."""
-    s = jnp.sin(var.freq * t + var.phase)
+    s = fm.sin(var.freq * t + var.phase)
     dI = var.dI_amp * s
     return nominal._replace(
         m=nominal.m + var.dm_amp * s,

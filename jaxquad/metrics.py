@@ -24,8 +24,8 @@ class MetricsAcc(NamedTuple):
     sat: Array  # (W,) saturated steps
 
 
-def metrics_init(n_windows: int, dtype) -> MetricsAcc:
-    z = lambda *s: jnp.zeros(s, dtype)  # noqa: E731
+def metrics_init(n_windows: int, dtype, lanes: tuple[int, ...] = ()) -> MetricsAcc:
+    z = lambda *s: jnp.zeros((*s, *lanes), dtype)  # noqa: E731
     return MetricsAcc(
         z(n_windows, 6),
         z(n_windows, 6),

@@ -21,6 +21,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
+from jaxquad import fastmath as fm
+
 __all__ = [
     "PlantParams",
     "accelerations",
@@ -53,8 +55,9 @@ class PlantParams(NamedTuple):
 
 def translational_inputs(phi: Array, theta: Array, psi: Array) -> tuple[Array, Array]:
     """The attitude terms u5, u6 of Eq. 6 (and of Eq. 9 with the actual angles)."""
-    u5 = jnp.cos(phi) * jnp.sin(theta) * jnp.cos(psi) + jnp.sin(phi) * jnp.sin(psi)
-    u6 = jnp.cos(phi) * jnp.sin(theta) * jnp.sin(psi) - jnp.sin(phi) * jnp.cos(psi)
+    (s_phi, c_phi), (s_theta, _), (s_psi, c_psi) = map(fm.sincos, (phi, theta, psi))
+    u5 = c_phi * s_theta * c_psi + s_phi * s_psi
+    u6 = c_phi * s_theta * s_psi - s_phi * c_psi
     return u5, u6
 
 
@@ -68,7 +71,7 @@ def accelerations(p: PlantParams, state: Array, u: Array, d: Array) -> Array:
     dz, dphi, dtheta, dpsi, dx, dy = (state[6 + i] for i in range(6))
     u1, u2, u3, u4 = u[0], u[1], u[2], u[3]
     u5, u6 = translational_inputs(phi, theta, psi)
-    ddz = -p.g - p.kz / p.m * dz + jnp.cos(phi) * jnp.cos(theta) / p.m * u1 + d[0]
+    ddz = -p.g - p.kz / p.m * dz + fm.cos(phi) * fm.cos(theta) / p.m * u1 + d[0]
     ddphi = (p.Iy - p.Iz) / p.Ix * dpsi * dtheta + u2 / p.Ix + d[1]
     ddtheta = (p.Iz - p.Ix) / p.Iy * dpsi * dphi + u3 / p.Iy + d[2]
     ddpsi = (p.Ix - p.Iy) / p.Iz * dtheta * dphi + u4 / p.Iz + d[3]

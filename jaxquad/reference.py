@@ -7,6 +7,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
+from jaxquad import fastmath as fm
+
 __all__ = [
     "HelixReference",
     "default_reference",
@@ -50,9 +52,9 @@ def reference(ref: HelixReference, t: Array) -> tuple[Array, Array, Array]:
     The phi and theta entries are zero: they are produced by Eq. 10 inside the controller.
     """
     t = jnp.asarray(t, ref.radius.dtype)
-    c, s = jnp.cos(ref.omega * t), jnp.sin(ref.omega * t)
+    s, c = fm.sincos(ref.omega * t)
     r, w = ref.radius, ref.omega
-    zero = jnp.zeros_like(t)
+    zero = jnp.zeros_like(r * t)  # per-lane shape when the reference has a lane axis
     pos = jnp.stack([ref.z0 + ref.climb * t, zero, zero, ref.psi + zero, r * c, r * s])
     vel = jnp.stack([ref.climb + zero, zero, zero, zero, -r * w * s, r * w * c])
     acc = jnp.stack([zero, zero, zero, zero, -r * w**2 * c, -r * w**2 * s])
@@ -80,6 +82,7 @@ def desired_attitude(u5: Array, u6: Array, psi: Array) -> tuple[Array, Array, Ar
     clipped to [-1, 1]. Returns ``(phi_d, theta_d, saturated)`` where ``saturated`` is true if
     either argument left [-1, 1].
     """
-    phi_d, sat_phi = safe_arcsin(u5 * jnp.sin(psi) - u6 * jnp.cos(psi))
-    theta_d, sat_theta = safe_arcsin((u5 * jnp.cos(psi) + u6 * jnp.sin(psi)) / jnp.cos(phi_d))
+    s_psi, c_psi = fm.sincos(psi)
+    phi_d, sat_phi = safe_arcsin(u5 * s_psi - u6 * c_psi)
+    theta_d, sat_theta = safe_arcsin((u5 * c_psi + u6 * s_psi) / fm.cos(phi_d))
     return phi_d, theta_d, sat_phi | sat_theta

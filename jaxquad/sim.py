@@ -5,6 +5,17 @@ The scan body is pure and branch-free on traced values (optionally wrapped in
 controller parameters and the scenario. A run whose state leaves the envelope (non-finite
 values, ``|phi|`` or ``|theta| >= pi/2``, position error beyond a bound) is flagged with its
 time and frozen: divergence is data, never an exception or a NaN in the metrics.
+
+Lanes. Every function of the closed loop (plant, disturbances, reference, controllers, fuzzy
+systems, metrics) indexes and reduces its *leading* axes only, so each array may carry the
+same trailing lane shape: ``rollout`` on a scenario whose ``x0`` is (12, L) runs L closed
+loops at once, every per-run scalar an (L,) vector, every (6,) vector (6, L), and so on.
+Per-run leaves (scenario, gains) then have the trailing L; leaves shared by all lanes (the
+fuzzy design) have a trailing 1. This is the batch engine's layout (:mod:`jaxquad.batch`):
+with the lanes innermost and the rule axes unrolled (:mod:`jaxquad.fuzzy.type_reduction`)
+every operation of a step is a contiguous, vectorisable loop over the lanes, which a
+``vmap`` (lanes outermost, inner axes of 3 or 9) is not. Lane ``i`` computes exactly the
+arithmetic of an unbatched rollout of its own leaves.
 """
 
 from __future__ import annotations
@@ -19,8 +30,9 @@ from jaxquad.control.core import Controller
 from jaxquad.integrate import plant_step
 from jaxquad.metrics import metrics_finalize, metrics_init, metrics_update
 from jaxquad.scenario import Scenario
+from jaxquad.unrolled import axis_all
 
-__all__ = ["SimConfig", "rollout", "Carry"]
+__all__ = ["SimConfig", "rollout", "Carry", "lane_shape"]
 
 
 class SimConfig(NamedTuple):
@@ -51,32 +63,36 @@ class Carry(NamedTuple):
     t_div: Array
 
 
+def lane_shape(sc: Scenario) -> tuple[int, ...]:
+    """The trailing lane shape of a scenario: ``()`` for one run, ``(L,)`` for L lanes."""
+    return tuple(sc.x0.shape[1:])
+
+
 def _healthy(X: Array, e: Array, u: Array, cfg: SimConfig) -> Array:
-    finite = jnp.all(jnp.isfinite(X)) & jnp.all(jnp.isfinite(u))
-    att = jnp.all(jnp.abs(X[1:3]) < cfg.max_angle)
-    pos = jnp.all(jnp.abs(e[jnp.array([0, 4, 5])]) < cfg.max_position_error)
+    finite = axis_all(jnp.isfinite(X), 0) & axis_all(jnp.isfinite(u), 0)
+    att = axis_all(jnp.abs(X[1:3]) < cfg.max_angle, 0)
+    pos = axis_all(jnp.abs(e[jnp.array([0, 4, 5])]) < cfg.max_position_error, 0)
     return finite & att & pos
 
 
-def rollout(controller: Controller, params, sc: Scenario, cfg: SimConfig):
-    """Simulate one closed loop; returns ``(metrics, trajectory)``.
-
-    ``metrics``: dict of arrays -- per window (W, ...) ``rmse``/``max_abs`` (W, 6),
-    ``chattering``/``effort`` (W, 4), ``saturated_steps``, plus ``diverged`` and
-    ``t_diverged`` (inf if healthy). ``trajectory`` is None when ``cfg.decimate == 0``, else a
-    dict of arrays with a leading time axis sampled every ``decimate`` steps: ``t``, ``X``
-    (12,), ``u`` (4,), ``e`` (6,), ``s`` (6,), ``phi_d``, ``theta_d``.
-    """
-    dtype = sc.x0.dtype
+def _parts(controller: Controller, params, sc: Scenario, cfg: SimConfig):
+    """``(carry0, step, finish)`` of one closed loop: ``step(carry, k) -> (carry, out)``."""
+    dtype, lanes = sc.x0.dtype, lane_shape(sc)
     dt = jnp.asarray(cfg.dt, dtype)
-    windows = jnp.asarray(cfg.windows, dtype)
+    windows = jnp.asarray(cfg.windows, dtype).reshape((-1, 2) + (1,) * len(lanes))
+
+    def noise(key_data, k):
+        key = jax.random.fold_in(jax.random.wrap_key_data(key_data), k)
+        return jax.random.normal(key, (12,), dtype)
+
+    for _ in lanes:  # one key per lane (the raw key data carries the lane axes last)
+        noise = jax.vmap(noise, in_axes=(-1, None), out_axes=-1)
 
     def step(carry: Carry, k):
         t = k.astype(dtype) * dt
         obs = carry.X
         if cfg.noise:
-            key = jax.random.fold_in(jax.random.wrap_key_data(sc.noise_key), k)
-            obs = obs + sc.noise_std * jax.random.normal(key, (12,), dtype)
+            obs = obs + sc.noise_std * noise(sc.noise_key, k)
         u, ctrl, aux = controller.step(params, carry.ctrl, obs, t, sc.reference, dt)
         X = plant_step(sc, t, carry.X, u, dt)
         # tracking error of the true state (the controller saw ``obs``): X_d - X
@@ -96,25 +112,44 @@ def rollout(controller: Controller, params, sc: Scenario, cfg: SimConfig):
         out = dict(t=t, X=carry.X, u=u, e=e, s=aux["s"], phi_d=aux["phi_d"], theta_d=aux["theta_d"])
         return nxt, out
 
+    def init():
+        return Carry(
+            sc.x0,
+            controller.init(params, sc.x0),
+            metrics_init(len(cfg.windows), dtype, lanes),
+            jnp.zeros((4, *lanes), dtype),
+            jnp.full(lanes, True),
+            jnp.full(lanes, jnp.inf, dtype),
+        )
+
+    def finish(carry: Carry) -> dict:
+        metrics = metrics_finalize(carry.acc, windows, dt)
+        metrics["diverged"] = ~carry.alive
+        metrics["t_diverged"] = carry.t_div
+        return metrics
+
+    return init, step, finish
+
+
+def rollout(controller: Controller, params, sc: Scenario, cfg: SimConfig):
+    """Simulate one closed loop; returns ``(metrics, trajectory)``.
+
+    ``metrics``: dict of arrays -- per window (W, ...) ``rmse``/``max_abs`` (W, 6),
+    ``chattering``/``effort`` (W, 4), ``saturated_steps``, plus ``diverged`` and
+    ``t_diverged`` (inf if healthy). ``trajectory`` is None when ``cfg.decimate == 0``, else a
+    dict of arrays with a leading time axis sampled every ``decimate`` steps: ``t``, ``X``
+    (12,), ``u`` (4,), ``e`` (6,), ``s`` (6,), ``phi_d``, ``theta_d``.
+    """
+    init, step, finish = _parts(controller, params, sc, cfg)
     if cfg.remat:
         step = jax.checkpoint(step)
-
-    ctrl0 = controller.init(params, sc.x0)
-    carry0 = Carry(
-        sc.x0,
-        ctrl0,
-        metrics_init(len(cfg.windows), dtype),
-        jnp.zeros(4, dtype),
-        jnp.asarray(True),
-        jnp.asarray(jnp.inf, dtype),
-    )
     n = cfg.n_steps
 
     def advance(c, k):
         return step(c, k)[0], None
 
     if cfg.decimate <= 0:
-        carry, _ = jax.lax.scan(advance, carry0, jnp.arange(n))
+        carry, _ = jax.lax.scan(advance, init(), jnp.arange(n))
         traj = None
     else:
         k = cfg.decimate
@@ -124,8 +159,5 @@ def rollout(controller: Controller, params, sc: Scenario, cfg: SimConfig):
             c, _ = jax.lax.scan(advance, c, base + jnp.arange(1, k))
             return c, out
 
-        carry, traj = jax.lax.scan(block, carry0, jnp.arange(0, n, k))
-    metrics = metrics_finalize(carry.acc, windows, dt)
-    metrics["diverged"] = ~carry.alive
-    metrics["t_diverged"] = carry.t_div
-    return metrics, traj
+        carry, traj = jax.lax.scan(block, init(), jnp.arange(0, n, k))
+    return finish(carry), traj

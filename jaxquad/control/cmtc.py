@@ -46,9 +46,15 @@ def cmtc(st_form: str = "standard", g_floor: float = 0.0) -> Controller:
         raise ValueError(f"st_form must be one of {ST_FORMS}, got {st_form!r}")
 
     def init(params: CMTCParams, x0: Array) -> CMTCState:
-        z6 = jnp.zeros(6, x0.dtype)
+        lanes = x0.shape[1:]
+        z6 = jnp.zeros((6, *lanes), x0.dtype)
         return CMTCState(
-            core.init_adaptive(params.design), z6, z6, jnp.zeros(6, bool), z6, filter_init(x0)
+            core.init_adaptive(params.design, lanes),
+            z6,
+            z6,
+            jnp.zeros((6, *lanes), bool),
+            z6,
+            filter_init(x0),
         )
 
     def step(params: CMTCParams, st: CMTCState, X: Array, t: Array, ref, dt: Array):

@@ -29,4 +29,4 @@ def filter_accel(cf: Array, cmd: Array, omega: Array, zeta: Array) -> Array:
 def filter_advance(cf: Array, acc: Array, dt: Array) -> Array:
     """One semi-implicit Euler step of the filter state."""
     rate = cf[:, 1] + dt * acc
-    return jnp.stack([cf[:, 0] + dt * rate, rate], axis=-1)
+    return jnp.stack([cf[:, 0] + dt * rate, rate], axis=1)

@@ -26,6 +26,7 @@ from jaxquad.control.sliding import latch_tr, safe_divide, sliding_surface
 from jaxquad.fuzzy import IT2Gaussian, gaussian, it2_gaussian, type_reduce_basis
 from jaxquad.fuzzy import weighted_average_basis as t1_basis
 from jaxquad.reference import HelixReference, desired_attitude, reference
+from jaxquad.unrolled import axis_sum
 
 __all__ = [
     "Controller",
@@ -66,13 +67,14 @@ class Adaptive(NamedTuple):
     theta_g: Array  # (5,) g2..g6
 
 
-def init_adaptive(design: FuzzyDesign) -> Adaptive:
+def init_adaptive(design: FuzzyDesign, lanes: tuple[int, ...] = ()) -> Adaptive:
+    """Initial adaptive parameters; ``lanes``: the trailing lane shape (module docstring)."""
     f0, g0 = design.theta_f0, design.theta_g0
     return Adaptive(
-        theta_f1=jnp.broadcast_to(f0[_SINGLE][:, None], (3, 3)),
-        theta_f2=jnp.broadcast_to(f0[_ATT][:, None], (3, 9)),
-        theta_g1=jnp.broadcast_to(g0[0], (9,)),
-        theta_g=g0[1:],
+        theta_f1=jnp.broadcast_to(f0[_SINGLE][:, None], (3, 3, *lanes)),
+        theta_f2=jnp.broadcast_to(f0[_ATT][:, None], (3, 9, *lanes)),
+        theta_g1=jnp.broadcast_to(g0[0], (9, *lanes)),
+        theta_g=jnp.broadcast_to(g0[1:], (5, *lanes)),
     )
 
 
@@ -111,14 +113,18 @@ def _grades(x: Array, sets: IT2Gaussian, rng: Array, type2: bool):
 
 
 def _pairs(g: Array) -> Array:
-    return (g[_PAIR_A][:, :, None] * g[_PAIR_B][:, None, :]).reshape(3, 9)
+    """Product grades of the two-input rule bases: (6, 3, *lanes) -> (3, 9, *lanes)."""
+    return (g[_PAIR_A][:, :, None] * g[_PAIR_B][:, None, :]).reshape((3, 9, *g.shape[2:]))
 
 
-def fuzzy_basis(theta: Array, w_lo: Array, w_up: Array, type2: bool, method: str) -> Array:
-    """xi = (xi_l + xi_r) / 2 of Eq. 11 with theta_l = theta_r = theta (or type-1 w / sum w)."""
+def fuzzy_basis(
+    theta: Array, w_lo: Array, w_up: Array, type2: bool, method: str, axis: int
+) -> Array:
+    """xi = (xi_l + xi_r) / 2 of Eq. 11 with theta_l = theta_r = theta (or type-1 w / sum w);
+    the rules on ``axis``."""
     if not type2:
-        return t1_basis(w_lo)
-    xi_l, xi_r = type_reduce_basis(theta, theta, w_lo, w_up, method)
+        return t1_basis(jnp.broadcast_to(w_lo, jnp.broadcast_shapes(w_lo.shape, theta.shape)), axis)
+    xi_l, xi_r = type_reduce_basis(theta, theta, w_lo, w_up, method, axis)
     return 0.5 * (xi_l + xi_r)
 
 
@@ -135,15 +141,15 @@ def approximate(
 ) -> Approx:
     """f1..f6 hat and g1 hat (Eq. 11) from the error rates and the attitude."""
     lo, up = _grades(e_dot, design.edot, design.edot_range, type2)
-    xi_f1 = fuzzy_basis(ad.theta_f1, lo[_SINGLE], up[_SINGLE], type2, method)
-    xi_f2 = fuzzy_basis(ad.theta_f2, _pairs(lo), _pairs(up), type2, method)
+    xi_f1 = fuzzy_basis(ad.theta_f1, lo[_SINGLE], up[_SINGLE], type2, method, 1)
+    xi_f2 = fuzzy_basis(ad.theta_f2, _pairs(lo), _pairs(up), type2, method, 1)
     alo, aup = _grades(X[1:3], design.att, design.att_range, type2)
-    w_lo, w_up = jnp.outer(alo[0], alo[1]).reshape(9), jnp.outer(aup[0], aup[1]).reshape(9)
-    xi_g1 = fuzzy_basis(ad.theta_g1, w_lo, w_up, type2, method)
-    f1 = jnp.sum(xi_f1 * ad.theta_f1, -1)
-    f2 = jnp.sum(xi_f2 * ad.theta_f2, -1)
+    grid = lambda a: (a[0][:, None] * a[1][None, :]).reshape((9, *a.shape[2:]))  # noqa: E731
+    xi_g1 = fuzzy_basis(ad.theta_g1, grid(alo), grid(aup), type2, method, 0)
+    f1 = axis_sum(xi_f1 * ad.theta_f1, 1)
+    f2 = axis_sum(xi_f2 * ad.theta_f2, 1)
     f_hat = jnp.stack([f1[0], f2[0], f2[1], f2[2], f1[1], f1[2]])
-    return Approx(f_hat, jnp.dot(xi_g1, ad.theta_g1), xi_f1, xi_f2, xi_g1)
+    return Approx(f_hat, axis_sum(xi_g1 * ad.theta_g1, 0), xi_f1, xi_f2, xi_g1)
 
 
 class Allocation(NamedTuple):
@@ -182,7 +188,8 @@ def adapt(ad: Adaptive, gamma_f: Array, gamma_g: Array, s: Array, ap: Approx, u:
     """Eq. 20, explicit Euler: theta_f' = -gamma_f s xi_f; theta_g' = -gamma_g s u (xi | u1)."""
     sf1 = (gamma_f * s)[_SINGLE][:, None]
     sf2 = (gamma_f * s)[_ATT][:, None]
-    dg = -gamma_g[1:] * s[1:] * u[1:] * jnp.concatenate([jnp.ones(3, u.dtype), u[:1], u[:1]])
+    ones = jnp.ones((3, *u.shape[1:]), u.dtype)
+    dg = -gamma_g[1:] * s[1:] * u[1:] * jnp.concatenate([ones, u[:1], u[:1]])
     return Adaptive(
         theta_f1=ad.theta_f1 - dt * sf1 * ap.xi_f1,
         theta_f2=ad.theta_f2 - dt * sf2 * ap.xi_f2,

@@ -24,6 +24,7 @@ from jaxquad.control.core import Controller
 from jaxquad.control.params import FuzzyDesign, PTCMGains
 from jaxquad.control.sliding import h_reach
 from jaxquad.fuzzy import it2_gaussian
+from jaxquad.unrolled import axis_sum
 
 __all__ = ["Controller", "PTCMState", "PTCMParams", "ptcm"]
 
@@ -47,13 +48,13 @@ def ptcm(method: str = "exact", g_floor: float = 0.0) -> Controller:
     ``g_floor``: optional guard on |g_hat| in the divisions (0 = the printed law)."""
 
     def init(params: PTCMParams, x0: Array) -> PTCMState:
-        d = params.design
-        z6 = jnp.zeros(6, x0.dtype)
+        d, lanes = params.design, x0.shape[1:]
+        z6 = jnp.zeros((6, *lanes), x0.dtype)
         return PTCMState(
-            adaptive=core.init_adaptive(d),
-            theta_sm=jnp.broadcast_to(d.theta_sm0[:, None, None], (3, 6, 3)),
+            adaptive=core.init_adaptive(d, lanes),
+            theta_sm=jnp.broadcast_to(d.theta_sm0[:, None, None], (3, 6, 3, *lanes)),
             tr=z6,
-            latched=jnp.zeros(6, bool),
+            latched=jnp.zeros((6, *lanes), bool),
             s_prev=z6,
             cf=filter_init(x0),
         )
@@ -67,11 +68,11 @@ def ptcm(method: str = "exact", g_floor: float = 0.0) -> Controller:
         ap = core.approximate(d, ad, err.e_dot, X, True, method)
         # IT2-AFRSMS (Eq. 29): one firing interval per axis, three consequent vectors
         lo, up = it2_gaussian(jnp.clip(s, -d.s_range, d.s_range)[:, None], d.s)
-        xi = core.fuzzy_basis(st.theta_sm, lo, up, True, method)  # (3, 6, 3)
-        k = jnp.sum(xi * st.theta_sm, -1)  # (3, 6)
+        xi = core.fuzzy_basis(st.theta_sm, lo, up, True, method, 2)  # (3, 6, 3)
+        k = axis_sum(xi * st.theta_sm, 2)  # (3, 6)
         h_abs, s_abs = jnp.abs(h_reach(s, g.N)), jnp.abs(s)
         regress = jnp.stack([h_abs, tr, s_abs])  # (3, 6): |h(s)|, t^r, |s| of Eq. 29
-        u_sm = jnp.sum(k * regress, 0)
+        u_sm = axis_sum(k * regress, 0)
         num = err.xdd_d + g.lam * err.e_dot - ap.f_hat - u_sm
         al = core.allocate(d, ad, ap, num, X, st.cf, dt, g_floor)
         gam = jnp.stack([g.gamma_eta, g.gamma_alpha, g.gamma_mu])

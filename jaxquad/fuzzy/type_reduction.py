@@ -11,13 +11,19 @@ Methods (a static ``method`` argument, like MATLAB's ``TypeReductionMethod``):
     Karnik-Mendel's fixed point without iteration or sorting. The optimum of ``y_l`` gives the
     upper weight to every rule whose consequent is ``<= y_l`` and the lower weight to the rest,
     so it is one of M+1 threshold candidates: "upper where ``theta_i <= theta_j``" for each j,
-    plus "all lower". All candidates are built at once from an (M+1, M) comparison mask and
-    the smallest ratio wins (largest for ``y_r``); the winning row is gathered, ``W[j*]``.
-    O(M^2) elementwise work, no ``argsort``: fast under ``vmap`` on XLA:CPU for the 3-9 rules
-    the controller uses (see ``jaxquad.bench_fuzzy``).
+    plus "all lower"; the smallest ratio wins (largest for ``y_r``, first one on ties). The
+    rule axis is unrolled (M is static: 3 or 9 in the controllers): every candidate is a few
+    elementwise selects and sums over the *other* axes, which stay whole arrays. So the
+    work is O(M^2) elementwise operations on arrays of the batch shape, no ``argsort``, no
+    gather: with a trailing batch (lane) axis XLA:CPU vectorises all of it
+    (:func:`jaxquad.sim.rollout` on lanes, ``jaxquad.bench_fuzzy``). Each candidate's score
+    is a single division and the shared scales end in one too: XLA:CPU copies cheap
+    elementwise producers into every consuming fusion but never a division, so these are
+    the points where intermediates are computed once (written naively, the M outputs each
+    re-derived every candidate: 3.5x the arithmetic of the whole closed-loop step).
 ``"exact_onehot"``
-    The same candidates, the winner picked by a one-hot matmul instead of a gather (the
-    previous default; about 1.15x slower at M=9 on XLA:CPU, kept as a cross-check).
+    The same candidates as one (M+1, M) comparison mask per rule base, the winner picked by a
+    one-hot matmul (the previous default, kept as a cross-check).
 ``"exact_sort"``
     The same fixed point from ``argsort`` over the M+1 switch points.
 ``"nie_tan"``
@@ -39,7 +45,7 @@ weights' gradients flow through the selected candidate (``d y_l / d w_i = (theta
 sum(w)`` for the bound in use); the final ``w / sum(w)`` is differentiated at a sum of ~1 so
 that these stay accurate for very small or large strengths.
 
-Leading axes broadcast (``jnp.vectorize``); the rule axis is the last one.
+The rule axis is ``axis`` (default the last one); all other axes broadcast.
 """
 
 from __future__ import annotations
@@ -85,14 +91,8 @@ def _divide(w: Array, den: Array) -> Array:
     return jnp.where(ok, v / jnp.where(ok, s, 1.0), jnp.zeros_like(v))
 
 
-def _select(W: Array, theta: Array, maximize: bool) -> Array:
-    """Basis vector of the best candidate row of W (M+1, M): ``W[j*] / sum(W[j*])``."""
-    j, safe = _best(W, theta, maximize)
-    return _divide(W[j], safe[j])
-
-
 def _select_onehot(W: Array, theta: Array, maximize: bool) -> Array:
-    """As ``_select``, picking the row by a one-hot matmul (the former default)."""
+    """Basis vector of the best candidate row of W (M+1, M), picked by a one-hot matmul."""
     j, safe = _best(W, theta, maximize)
     onehot = jax.nn.one_hot(j, W.shape[0], dtype=W.dtype)
     return _divide(onehot @ W, onehot @ safe)
@@ -102,11 +102,6 @@ def _threshold_candidates(theta: Array, w_a: Array, w_b: Array) -> Array:
     """(M+1, M): all ``w_b``, then row j takes ``w_a`` where ``theta_i <= theta_j``."""
     mask = theta[None, :] <= theta[:, None]  # [j, i]
     return jnp.concatenate([w_b[None, :], jnp.where(mask, w_a, w_b)], axis=0)
-
-
-def _exact_pairwise(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
-    """Threshold candidates: weight ``w_a`` where ``theta_i <= theta_j``, ``w_b`` elsewhere."""
-    return _select(_threshold_candidates(theta, w_a, w_b), theta, maximize)
 
 
 def _exact_onehot(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
@@ -121,7 +116,7 @@ def _exact_sorted(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array
     a, b = w_a[order], w_b[order]
     k = jnp.arange(m + 1)[:, None]
     W = jnp.where(jnp.arange(m)[None, :] < k, a, b)  # (M+1, M) in sorted order
-    xi_sorted = _select(W, theta[order], maximize)
+    xi_sorted = _select_onehot(W, theta[order], maximize)
     return jnp.zeros_like(xi_sorted).at[order].set(xi_sorted)
 
 
@@ -178,11 +173,84 @@ def _nie_tan(w_lower: Array, w_upper: Array) -> Array:
 
 
 _EXACT = {
-    "exact": _exact_pairwise,
     "exact_onehot": _exact_onehot,
     "exact_sort": _exact_sorted,
     "km": _km,
 }
+
+
+def _total(xs: list[Array]) -> Array:
+    return functools.reduce(jnp.add, xs)
+
+
+def _divide_rules(w: list[Array]) -> list[Array]:
+    """:func:`_divide` on a list of rule strengths (``w / sum(w)``, 0 if nothing fires)."""
+    den = _total(w)
+    c = jax.lax.stop_gradient(1.0 / jnp.where(den > 0, den, 1.0))
+    v = [wi * c for wi in w]
+    s = _total(v)
+    ok = s > 0
+    inv = jnp.where(ok, 1.0 / jnp.where(ok, s, 1.0), 0.0)  # one division, shared by all
+    return [vi * inv for vi in v]
+
+
+def _score(num: Array, den: Array, maximize: bool) -> Array:
+    """Candidate score ``num / den`` (negated to maximise), ``+inf`` where ``den = 0``.
+
+    One division yields the score itself (``1 / 0 = inf`` marks the invalid candidates):
+    XLA keeps divisions in their own fusion, so the candidate sums are computed once and
+    not again inside every consumer of the score.
+    """
+    ok = den > 0
+    score = jnp.where(ok, -num if maximize else num, 1.0) / jnp.where(ok, den, 0.0)
+    return jax.lax.stop_gradient(score)  # only compared: the gradient flows through W
+
+
+def _exact_rules(theta: list[Array], w_a: list[Array], w_b: list[Array], maximize: bool):
+    """Threshold candidates with the rule axis unrolled; each list entry is one rule.
+
+    Candidate 0 is all ``w_b``; candidate j + 1 gives ``w_a`` to the rules with
+    ``theta_i <= theta_j``. Only the winning threshold is carried through the scan over the
+    candidates; its weights are rebuilt once at the end (the gradient flows through them).
+    """
+    m = len(theta)
+    best = thr = None
+    for j in range(-1, m):
+        if j < 0:
+            W, cut = w_b, jnp.full_like(theta[0], -jnp.inf)
+        else:
+            W, cut = [jnp.where(theta[i] <= theta[j], w_a[i], w_b[i]) for i in range(m)], theta[j]
+        score = _score(_total([w * t for w, t in zip(W, theta, strict=True)]), _total(W), maximize)
+        if best is None:
+            best, thr = score, cut
+        else:
+            take = score < best
+            best, thr = jnp.where(take, score, best), jnp.where(take, cut, thr)
+    return _divide_rules([jnp.where(theta[i] <= thr, w_a[i], w_b[i]) for i in range(m)])
+
+
+def _normalise_rules(lo: list[Array], up: list[Array]) -> tuple[list[Array], list[Array]]:
+    """:func:`_normalise` on lists of rule strengths."""
+    big = functools.reduce(jnp.maximum, (*lo, *up))
+    small = big
+    for a in (*lo, *up):
+        small = jnp.minimum(small, jnp.where(a > 0, a, big))
+    c = _scale(big, small)
+    return [a * c for a in lo], [b * c for b in up]
+
+
+def _basis_rules(theta_l, theta_r, w_lower, w_upper, method: str, axis: int):
+    """``(xi_l, xi_r)`` with the rule axis ``axis`` unrolled ("exact", "nie_tan")."""
+    arrays = jnp.broadcast_arrays(theta_l, theta_r, w_lower, w_upper)
+    axis = axis % arrays[0].ndim
+    tl, tr, lo, up = (_unroll(a, axis) for a in arrays)
+    lo, up = _normalise_rules(lo, up)
+    if method == "nie_tan":
+        xi_l = xi_r = _divide_rules([a + b for a, b in zip(lo, up, strict=True)])
+    else:
+        xi_l = _exact_rules(tl, up, lo, False)
+        xi_r = _exact_rules(tr, lo, up, True)
+    return jnp.stack(xi_l, axis), jnp.stack(xi_r, axis)
 
 
 #: integer type, mantissa bits and exponent bias of the float types scaled by bit arithmetic
@@ -190,6 +258,31 @@ _FLOAT_BITS = {
     jnp.dtype(jnp.float32): (jnp.int32, 23, 127),
     jnp.dtype(jnp.float64): (jnp.int64, 52, 1023),
 }
+
+
+def _scale(big: Array, small: Array) -> Array:
+    """The power of two ``~ 1 / sqrt(big * small)`` of :func:`_normalise` (1 if ``big <= 0``).
+
+    ``p = 2**mean`` is built from the exponent fields by bit arithmetic and the scale is
+    ``1 / p`` (exact): ending in a division also keeps XLA from re-computing the whole
+    chain inside every fusion that uses the scale (it does not duplicate divisions).
+    """
+    fires = big > 0
+    dt = jnp.dtype(big.dtype)
+    if dt in _FLOAT_BITS:
+        it, mbits, bias = _FLOAT_BITS[dt]
+
+        def biased_exponent(v):
+            return jax.lax.shift_right_logical(jax.lax.bitcast_convert_type(v, it), it(mbits))
+
+        mean = jax.lax.shift_right_logical(biased_exponent(big) + biased_exponent(small), it(1))
+        field = jnp.where(fires, jnp.clip(mean, 1, 2 * bias - 1), bias)  # of p = 2**mean
+        p = jax.lax.bitcast_convert_type(jax.lax.shift_left(field.astype(it), it(mbits)), dt)
+        c = 1.0 / p
+    else:
+        lg = jnp.log2(jnp.where(fires, big, 1)) + jnp.log2(jnp.where(fires, small, 1))
+        c = jnp.exp2(-jnp.round(0.5 * lg))
+    return jax.lax.stop_gradient(c)
 
 
 def _normalise(w_lower: Array, w_upper: Array) -> tuple[Array, Array]:
@@ -206,21 +299,7 @@ def _normalise(w_lower: Array, w_upper: Array) -> tuple[Array, Array]:
     small = jnp.minimum(
         jnp.min(jnp.where(w_lower > 0, w_lower, big)), jnp.min(jnp.where(w_upper > 0, w_upper, big))
     )
-    fires = big > 0
-    dt = jnp.dtype(w_lower.dtype)
-    if dt in _FLOAT_BITS:  # exponent fields by bit arithmetic (cheaper than log2 / exp2)
-        it, mbits, bias = _FLOAT_BITS[dt]
-
-        def biased_exponent(v):
-            return jax.lax.shift_right_logical(jax.lax.bitcast_convert_type(v, it), it(mbits))
-
-        mean = (biased_exponent(big) + biased_exponent(small)) // 2
-        field = jnp.where(fires, jnp.clip(2 * bias - mean, 1, 2 * bias), bias)  # of 2**-mean
-        c = jax.lax.bitcast_convert_type(jax.lax.shift_left(field.astype(it), it(mbits)), dt)
-    else:
-        lg = jnp.log2(jnp.where(fires, big, 1)) + jnp.log2(jnp.where(fires, small, 1))
-        c = jnp.exp2(-jnp.round(0.5 * lg))
-    c = jax.lax.stop_gradient(c)
+    c = _scale(big, small)
     return w_lower * c, w_upper * c
 
 
@@ -236,33 +315,55 @@ def _basis(theta_l, theta_r, w_lower, w_upper, method):
     return xi_l, xi_r
 
 
+def _unroll(a: Array, axis: int) -> list[Array]:
+    return [jax.lax.index_in_dim(a, i, axis, keepdims=False) for i in range(a.shape[axis])]
+
+
 def type_reduce_basis(
-    theta_l: Array, theta_r: Array, w_lower: Array, w_upper: Array, method: str = "exact"
+    theta_l: Array,
+    theta_r: Array,
+    w_lower: Array,
+    w_upper: Array,
+    method: str = "exact",
+    axis: int = -1,
 ) -> tuple[Array, Array]:
     """Fuzzy basis vectors ``(xi_l, xi_r)`` of Eq. 4 (and Eq. 11): ``y_l = theta_l . xi_l``.
 
-    Args: consequents and firing intervals, each (..., M). ``method`` is static.
-    Returns: ``xi_l, xi_r`` of shape (..., M); each sums to 1 (or is 0 if nothing fires).
+    Args: consequents and firing intervals, broadcastable, with the M rules on ``axis``
+    (static, like ``method``); every other axis is a batch axis.
+    Returns: ``xi_l, xi_r`` of the broadcast shape; each sums to 1 over ``axis`` (or is 0
+    if nothing fires).
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    return _basis(theta_l, theta_r, w_lower, w_upper, method)
+    if method in ("exact", "nie_tan"):
+        return _basis_rules(theta_l, theta_r, w_lower, w_upper, method, axis)
+    args = (jnp.moveaxis(a, axis, -1) for a in (theta_l, theta_r, w_lower, w_upper))
+    xi_l, xi_r = _basis(*args, method)
+    return jnp.moveaxis(xi_l, -1, axis), jnp.moveaxis(xi_r, -1, axis)
 
 
 def type_reduce(
-    theta_l: Array, theta_r: Array, w_lower: Array, w_upper: Array, method: str = "exact"
+    theta_l: Array,
+    theta_r: Array,
+    w_lower: Array,
+    w_upper: Array,
+    method: str = "exact",
+    axis: int = -1,
 ) -> tuple[Array, Array]:
     """Eqs. 3-4: the interval ``(y_l, y_r)`` of the type-reduced set; crisp ``y = (y_l+y_r)/2``.
 
-    Shapes (..., M) -> (...,), (...,). See the module docstring for methods and conventions.
+    Shapes (..., M) -> (...,), (...,) for the default ``axis=-1``. See the module docstring
+    for methods and conventions.
     """
-    xi_l, xi_r = type_reduce_basis(theta_l, theta_r, w_lower, w_upper, method)
-    return jnp.sum(theta_l * xi_l, -1), jnp.sum(theta_r * xi_r, -1)
+    xi_l, xi_r = type_reduce_basis(theta_l, theta_r, w_lower, w_upper, method, axis)
+    return jnp.sum(theta_l * xi_l, axis), jnp.sum(theta_r * xi_r, axis)
 
 
-def weighted_average_basis(w: Array) -> Array:
+def weighted_average_basis(w: Array, axis: int = -1) -> Array:
     """Type-1 fuzzy basis ``w / sum(w)`` (0 if nothing fires); the zero-FOU limit of Eq. 4.
 
-    Shapes (..., M) -> (..., M): each rule base (last axis) is normalised on its own.
+    Each rule base (the rules on ``axis``) is normalised on its own.
     """
-    return _nie_tan(w, w)
+    axis = axis % w.ndim
+    return jnp.stack(_divide_rules(_unroll(w, axis)), axis)
