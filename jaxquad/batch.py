@@ -13,13 +13,14 @@ copies of the first pair. Several CPU devices need
 ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` set before jax is imported; the same
 code serves one or several GPUs.
 
-Reproducibility: XLA:CPU picks a reduction's summation order from the operand shape, so a
-``vmap`` of varying width changes the last bits; an SPMD-partitioned program (``jit`` over
-sharded inputs, or ``shard_map``) is optimised differently from the one-device program and
-changes them too (both measured). Because every device runs the same one-device program on
-blocks of ``lanes`` pairs, the result of pair (seed k, gain set j) is bit-identical whatever
-the batch size, chunk size or device count, for a given backend, dtype, controller, config
-and ``lanes``. Diverged runs are flagged and frozen by the rollout and never touch other lanes.
+Reproducibility: in the lanes layout no operation mixes lanes (every reduction runs over a
+semantic axis), so the result of pair (seed k, gain set j) is bit-identical whatever the
+batch size, chunk size, lane width or device count (tested), for a given backend, dtype,
+controller and config. Each device runs a one-device program on its shard because an
+SPMD-partitioned program (``jit`` over sharded inputs, or ``shard_map``) is optimised
+differently and changes the last bits (measured; so did a ``vmap`` of varying width, whose
+reductions XLA:CPU orders by operand shape). Diverged runs are flagged and frozen by the
+rollout and never touch other lanes.
 
 Programs are cached on the static things (controller object, family, config, lanes,
 per-device chunk, device, shapes, dtypes): new gain values or seeds never recompile. With N
@@ -61,10 +62,11 @@ __all__ = [
     "from_lanes",
 ]
 
-#: pairs per device per block (the program's vmap width), by platform (GPU: not measured)
-DEFAULT_LANES = {"cpu": 128, "gpu": 4096}
+#: most pairs per device per block (the lane width), by platform; fewer when the batch is
+#: smaller (CPU: 2048 measured best, 512-2048 within 15 %; GPU: not measured)
+DEFAULT_LANES = {"cpu": 2048, "gpu": 65536}
 #: pairs per dispatched chunk (rounded up to ``lanes * n_devices``), by platform
-DEFAULT_CHUNK = {"cpu": 1024, "gpu": 16384}
+DEFAULT_CHUNK = {"cpu": 4096, "gpu": 262144}
 INPUTS = ("u1", "u2", "u3", "u4")
 _LABELS = {"rmse": AXES, "max_abs": AXES, "chattering": INPUTS, "effort": INPUTS}
 STATS = ("mean", "median", "p95", "max")
@@ -357,13 +359,15 @@ def run(
         gain set i).
       chunk_size: pairs per dispatched chunk, rounded up to a multiple of
         ``lanes * n_devices`` (default :data:`DEFAULT_CHUNK`, capped at the padded batch).
-      lanes: pairs per device per block (default :data:`DEFAULT_LANES`); the numerics depend
-        on it, not on the batch, the chunk size or the device count.
+      lanes: pairs per device per block, the lane width of one rollout (default: the
+        smaller of :data:`DEFAULT_LANES` and the pairs per device); speed and memory depend
+        on it, the numerics do not.
       devices: ``None`` (all of ``jax.devices()``), a count, or a list of devices.
       progress: show a tqdm bar over pairs.
       dtype: ``jnp.float32`` or ``jnp.float64`` (needs ``jax_enable_x64``).
       trajectories_for: ``(seed, gain_index)`` pairs re-run unbatched with ``cfg.decimate``
-        (their trajectories are not bit-identical to the batch's lanes).
+        (the same arithmetic as their lane; equal to it up to rounding, bit for bit on the
+        machine the tests ran on).
     """
     cfg = SimConfig() if cfg is None else cfg
     dtype = np.dtype(dtype)
@@ -385,7 +389,12 @@ def run(
 
     devs = _devices(devices)
     platform = devs[0].platform
-    lanes = int(lanes or DEFAULT_LANES.get(platform, DEFAULT_LANES["gpu"]))
+    if lanes is None:  # the widest block the batch fills (the numerics do not depend on it)
+        cap = DEFAULT_LANES.get(platform, DEFAULT_LANES["gpu"])
+        lanes = min(cap, -(-len(pair_seed) // len(devs)))
+    lanes = int(lanes)
+    if lanes < 1:
+        raise ValueError(f"lanes must be >= 1, got {lanes}")
     unit = lanes * len(devs)
     chunk = int(chunk_size or DEFAULT_CHUNK.get(platform, DEFAULT_CHUNK["gpu"]))
     chunk = -(-min(chunk, len(pair_seed)) // unit) * unit

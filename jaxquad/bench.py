@@ -2,11 +2,12 @@
 
 One *env-step* is one closed-loop step of one quadrotor: one controller evaluation (PTCM: 7
 IT2 adaptive fuzzy systems and 18 reaching-law estimators, i.e. 25 exact Karnik-Mendel type
-reductions, 3 + 9-rule bases; CMTC: the type-1 counterparts and super-twisting), Eq. 10 and
-the command filter, one RK4 step of the plant (4 evaluations of Eq. 6 with the time-varying
-parameters and disturbances), and the in-scan metrics update. The batch is a Monte Carlo
-over seeds of the default disturbance family (:mod:`jaxquad.family`) run by the batch engine
-(:func:`jaxquad.batch.run`: chunks, blocks of ``lanes`` runs per device, all devices at once).
+reductions (y_l and y_r each), 21 bases of 3 rules and 4 of 9; CMTC: the type-1 counterparts
+and super-twisting), Eq. 10 and the command filter, one RK4 step of the plant (4 evaluations
+of Eq. 6 with the time-varying parameters and disturbances), and the in-scan metrics update,
+dt = 1 ms. The batch is a Monte Carlo over seeds of the default disturbance family
+(:mod:`jaxquad.family`) run by the batch engine (:func:`jaxquad.batch.run`: chunks, blocks of
+``lanes`` runs per device in the lanes layout, all devices at once).
 Compile and run are timed separately (``lower(...).compile()``); run times are medians over
 ``repeats`` warm calls.
 """
@@ -85,7 +86,7 @@ def bench_one(
 
 def _table(rows: list[dict]) -> str:
     head = (
-        f"{'ctrl':5} {'dtype':7} {'dev':>3} {'batch':>6} {'chunk':>6} {'steps':>5} "
+        f"{'ctrl':5} {'dtype':7} {'dev':>3} {'batch':>6} {'chunk':>6} {'lanes':>5} {'steps':>5} "
         f"{'compile s':>9} {'run s':>8} {'M env-steps/s':>13} {'peak RSS MiB':>12}"
     )
     lines = [head, "-" * len(head)]

@@ -1,7 +1,9 @@
 """Throughput of IT2 center-of-sets type reduction (Eqs. 3-4), per method.
 
-One *call* is one ``(y_l, y_r)`` for one rule base of M rules. Each method runs as
-``jax.jit(jax.vmap(type_reduce))`` over a batch of random rule bases; compilation is timed
+One *call* is one ``(y_l, y_r)`` for one rule base of M rules. Each method runs on a batch of
+random rule bases either in the batch engine's lanes layout (``--layout lanes``, default:
+inputs (M, batch), ``jax.jit(type_reduce(..., axis=0))``) or as
+``jax.jit(jax.vmap(type_reduce))`` over (batch, M) inputs (``--layout vmap``); compilation is timed
 separately (``.lower(...).compile()``) and the run time is the median over ``repeats`` timed
 executions (``block_until_ready``). The methods are timed in interleaved rounds so that load
 changes on a shared machine hit all of them alike.
@@ -37,7 +39,12 @@ def _inputs(M: int, batch: int, dtype, seed: int):
     return tuple(jnp.asarray(a, dtype) for a in (theta_l, theta_r, w_lower, w_upper))
 
 
-def _fn(method: str, grad: bool):
+def _fn(method: str, grad: bool, layout: str = "vmap"):
+    if layout == "lanes":  # inputs (M, batch): the rule axis leads, the bases are lanes
+        f = functools.partial(type_reduce, method=method, axis=0)
+        if grad:
+            return jax.jit(jax.grad(lambda *a: jnp.sum(sum(f(*a))), argnums=(0, 1, 2, 3)))
+        return jax.jit(f)
     f = functools.partial(type_reduce, method=method)
     if grad:
 
@@ -57,6 +64,7 @@ def type_reduction_throughput(
     repeats: int = 200,
     grad: bool = False,
     seed: int = 0,
+    layout: str = "lanes",
 ) -> list[dict]:
     """Time every method on ``batch`` random rule bases of ``M`` rules.
 
@@ -67,13 +75,15 @@ def type_reduction_throughput(
     ``grad=True`` the same on the gradients).
     """
     args = _inputs(M, batch, dtype, seed)
+    if layout == "lanes":
+        args = tuple(a.T for a in args)
     compiled, compile_s = {}, {}
     for method in methods:
         t0 = time.perf_counter()
-        compiled[method] = _fn(method, grad).lower(*args).compile()
+        compiled[method] = _fn(method, grad, layout).lower(*args).compile()
         compile_s[method] = time.perf_counter() - t0
 
-    ref = jax.block_until_ready(_fn("exact", grad)(*args))
+    ref = jax.block_until_ready(_fn("exact", grad, layout)(*args))
     max_dev = {}
     for method in methods:
         out = jax.block_until_ready(compiled[method](*args))  # also the warm-up run
@@ -98,6 +108,7 @@ def type_reduction_throughput(
                 batch=batch,
                 dtype=jnp.dtype(dtype).name,
                 grad=grad,
+                layout=layout,
                 compile_s=compile_s[method],
                 run_s=run_s,
                 min_s=min(times[method]),
@@ -133,17 +144,23 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     p.add_argument("--dtype", choices=["float32", "float64"], default="float32")
     p.add_argument("--repeats", type=int, default=200)
-    p.add_argument("--grad", action="store_true", help="time vmap(grad(y_l + y_r)) instead")
+    p.add_argument("--grad", action="store_true", help="time gradients of y_l + y_r instead")
+    p.add_argument("--layout", choices=["lanes", "vmap"], default="lanes")
     a = p.parse_args(argv)
     if a.dtype == "float64":
         jax.config.update("jax_enable_x64", True)
     dtype = jnp.float32 if a.dtype == "float32" else jnp.float64
     rows = []
     for M in a.M:
-        rows += type_reduction_throughput(M, a.batch, a.methods, dtype, a.repeats, a.grad)
+        rows += type_reduction_throughput(
+            M, a.batch, a.methods, dtype, a.repeats, a.grad, layout=a.layout
+        )
     dev = jax.devices()[0]
     print(f"backend: {jax.default_backend()} ({dev.device_kind}), jax {jax.__version__}")
-    print("one call = (y_l, y_r) of one rule base" + (", with gradients" if a.grad else ""))
+    print(
+        f"one call = (y_l, y_r) of one rule base, {a.layout} layout"
+        + (", with gradients" if a.grad else "")
+    )
     print(format_table(rows))
     return rows
 

@@ -133,7 +133,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: XLA options the CLI turns on unless ``XLA_FLAGS`` already sets them: 512-bit vectors
+#: (AVX-512 machines; a hint elsewhere), ~13 % faster closed loops (README, "Performance")
+CPU_FLAGS = {"xla_cpu_prefer_vector_width": "512"}
+
+
+def _default_xla_flags() -> None:
+    """Add :data:`CPU_FLAGS` to ``XLA_FLAGS`` (read when JAX creates its CPU backend)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    extra = [f"--{k}={v}" for k, v in CPU_FLAGS.items() if k not in flags]
+    if extra:
+        os.environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
+
+
 def main(argv=None) -> int:
+    _default_xla_flags()
     from jaxquad.config import ConfigError
 
     try:

@@ -58,6 +58,50 @@ def test_same_pair_bit_identical_whatever_batch_and_chunk(ref):
     assert_rows_equal(alone, ref, rows_b=ref["seed"] == 3)
 
 
+def test_same_pair_bit_identical_whatever_lane_width(ref):
+    """No operation mixes lanes: 5 lanes (padded) and the default width (12) agree with 2."""
+    for lanes in (5, None):
+        r = batch.run(FAMILY, CTRL, PARAMS, GAINS, SEEDS, cfg=CFG, lanes=lanes, progress=False)
+        assert r.info["lanes"] == (lanes or 12)
+        assert_rows_equal(r, ref)
+
+
+@pytest.mark.parametrize("which", ["ptcm", "cmtc"])
+def test_lanes_match_unbatched_rollouts(which):
+    """Each lane of the batch engine computes what the unbatched rollout of its own
+    scenario and gains computes (measurement noise on, to cover the per-lane keys)."""
+    from jaxquad.control.cmtc import CMTCParams, cmtc
+    from jaxquad.control.params import cmtc_gains
+    from jaxquad.family import sample_scenario
+    from jaxquad.scenario import paper_scenario
+    from jaxquad.sim import rollout
+
+    if which == "ptcm":
+        ctrl, params, gains = CTRL, PARAMS, GAINS
+    else:
+        ctrl = cmtc()
+        params = CMTCParams(cmtc_gains(jnp.float32), default_design(jnp.float32))
+        gains = batch.grid_gains(params.gains, {"beta_x": [0.5, 1.0]})
+    family = FAMILY.__class__(**{**vars(FAMILY), "noise_pos": 1e-3, "noise_rate": 1e-2})
+    cfg = CFG._replace(noise=True)
+    r = batch.run(family, ctrl, params, gains, SEEDS[:3], cfg=cfg, lanes=4, progress=False)
+    base = paper_scenario(jnp.float32)
+    one = jax.jit(
+        lambda seed, g: rollout(
+            ctrl,
+            params._replace(gains=g),
+            sample_scenario(jax.random.key(seed), base, family),
+            cfg,
+        )[0]
+    )
+    for row in range(len(r)):
+        m = one(np.int32(r["seed"][row]), take(gains, r["gain_index"][row]))
+        for name, a in m.items():
+            np.testing.assert_allclose(
+                r.metrics[name][row], np.asarray(a), rtol=2e-5, atol=1e-6, err_msg=name
+            )
+
+
 def test_two_host_devices_bit_identical(ref, tmp_path):
     out = tmp_path / "two.npz"
     code = textwrap.dedent(f"""
