@@ -635,3 +635,20 @@ def test_bench_fuzzy_smoke():
     assert all(r["calls_per_s"] > 0 and r["compile_s"] > 0 for r in rows)
     assert rows[0]["max_dev"] == 0.0
     assert "calls/s" in format_table(rows)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_rule_axis_anywhere(method):
+    """``axis`` picks the rule axis: rules first with a batch of 2 x 3 bases, against the
+    default last-axis call on the same bases."""
+    rng = np.random.default_rng(7)
+    tl, tr, wl, wu = random_cases(rng, 6, 5)
+    lead = [jnp.asarray(a.reshape(2, 3, 5)) for a in (tl, tr, wl, wu)]
+    first = [jnp.moveaxis(a, -1, 0) for a in lead]  # (5, 2, 3)
+    xl, xr = type_reduce_basis(*lead, method=method)
+    fl, fr = type_reduce_basis(*first, method=method, axis=0)
+    np.testing.assert_allclose(jnp.moveaxis(fl, 0, -1), xl, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(jnp.moveaxis(fr, 0, -1), xr, rtol=0, atol=1e-12)
+    yl, yr = type_reduce(*first, method=method, axis=0)
+    np.testing.assert_allclose(yl, jnp.sum(lead[0] * xl, -1), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(yr, jnp.sum(lead[1] * xr, -1), rtol=0, atol=1e-12)
