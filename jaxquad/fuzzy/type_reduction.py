@@ -56,6 +56,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from jaxquad.unrolled import unroll
+
 __all__ = ["type_reduce", "type_reduce_basis", "weighted_average_basis", "METHODS"]
 
 METHODS = ("exact", "exact_onehot", "exact_sort", "nie_tan", "km")
@@ -243,7 +245,7 @@ def _basis_rules(theta_l, theta_r, w_lower, w_upper, method: str, axis: int):
     """``(xi_l, xi_r)`` with the rule axis ``axis`` unrolled ("exact", "nie_tan")."""
     arrays = jnp.broadcast_arrays(theta_l, theta_r, w_lower, w_upper)
     axis = axis % arrays[0].ndim
-    tl, tr, lo, up = (_unroll(a, axis) for a in arrays)
+    tl, tr, lo, up = (unroll(a, axis) for a in arrays)
     lo, up = _normalise_rules(lo, up)
     if method == "nie_tan":
         xi_l = xi_r = _divide_rules([a + b for a, b in zip(lo, up, strict=True)])
@@ -315,10 +317,6 @@ def _basis(theta_l, theta_r, w_lower, w_upper, method):
     return xi_l, xi_r
 
 
-def _unroll(a: Array, axis: int) -> list[Array]:
-    return [jax.lax.index_in_dim(a, i, axis, keepdims=False) for i in range(a.shape[axis])]
-
-
 def type_reduce_basis(
     theta_l: Array,
     theta_r: Array,
@@ -366,4 +364,4 @@ def weighted_average_basis(w: Array, axis: int = -1) -> Array:
     Each rule base (the rules on ``axis``) is normalised on its own.
     """
     axis = axis % w.ndim
-    return jnp.stack(_divide_rules(_unroll(w, axis)), axis)
+    return jnp.stack(_divide_rules(unroll(w, axis)), axis)
