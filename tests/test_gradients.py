@@ -45,3 +45,28 @@ def test_remat_does_not_change_the_gradient():
     gr = jax.jit(jax.grad(loss_r))(g0.lam, g0.gamma_mu)
     gp = jax.jit(jax.grad(loss_p))(g0.lam, g0.gamma_mu)
     np.testing.assert_allclose(gr, gp, rtol=1e-9, atol=1e-14)
+
+
+def test_lanes_gradient_matches_per_lane_gradients():
+    """Reverse mode through the lanes layout (what a batched tuner differentiates): the
+    gradient of a sum over 3 lanes with respect to each lane's slopes is that lane's own
+    unbatched gradient."""
+    from jaxquad import batch
+
+    loss, g0 = _loss_fn(remat=True)
+    sc = paper_scenario(F64)
+    p = PTCMParams(ptcm_gains(F64), default_design(F64))
+    cfg = SimConfig(duration=0.3, windows=((0.0, 0.3),), decimate=0, remat=True)
+    lam = jnp.stack([g0.lam, 1.2 * g0.lam, 0.8 * g0.lam])  # (3, 6): one slope set per lane
+
+    def lanes_loss(lam_l):
+        gains = batch.to_lanes(jax.tree.map(lambda a: jnp.stack([a] * 3), p.gains))
+        scs, design = batch.to_lanes(jax.tree.map(lambda a: jnp.stack([a] * 3), sc), p.design)
+        gains = gains._replace(lam=lam_l.T)
+        m, _ = rollout(ptcm(), p._replace(gains=gains, design=design), scs, cfg)
+        return jnp.sum(jnp.square(m["rmse"][0][jnp.array([0, 4, 5])]))
+
+    g_lanes = jax.jit(jax.grad(lanes_loss))(lam)
+    g_one = jax.jit(jax.grad(loss))
+    for i in range(3):
+        np.testing.assert_allclose(g_lanes[i], g_one(lam[i], g0.gamma_mu), rtol=1e-9, atol=1e-14)
