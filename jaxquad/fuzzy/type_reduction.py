@@ -107,7 +107,7 @@ def _threshold_candidates(theta: Array, w_a: Array, w_b: Array) -> Array:
 
 
 def _exact_onehot(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
-    """``_exact_pairwise`` with the one-hot-matmul selection."""
+    """Threshold candidates as one (M+1, M) mask, the winner picked by a one-hot matmul."""
     return _select_onehot(_threshold_candidates(theta, w_a, w_b), theta, maximize)
 
 
@@ -165,13 +165,6 @@ def _km(theta: Array, w_a: Array, w_b: Array, maximize: bool) -> Array:
     _, W = step(y)
     d = jnp.sum(W)
     return _divide(W, jnp.where(d > 0, d, 1.0))
-
-
-def _nie_tan(w_lower: Array, w_upper: Array) -> Array:
-    """``(w_lower + w_upper) / sum(w_lower + w_upper)`` over the last axis (0 if it is 0)."""
-    w = w_lower + w_upper
-    d = jnp.sum(w, axis=-1, keepdims=True)
-    return _divide(w, jnp.where(d > 0, d, 1.0))
 
 
 _EXACT = {
@@ -307,10 +300,8 @@ def _normalise(w_lower: Array, w_upper: Array) -> tuple[Array, Array]:
 
 @functools.partial(jnp.vectorize, signature="(m),(m),(m),(m)->(m),(m)", excluded={4})
 def _basis(theta_l, theta_r, w_lower, w_upper, method):
+    """The last-axis cross-check methods ("exact_onehot", "exact_sort", "km")."""
     w_lower, w_upper = _normalise(w_lower, w_upper)
-    if method == "nie_tan":
-        xi = _nie_tan(w_lower, w_upper)
-        return xi, xi
     solve = _EXACT[method]
     xi_l = solve(theta_l, w_upper, w_lower, False)
     xi_r = solve(theta_r, w_lower, w_upper, True)
