@@ -55,7 +55,11 @@ class PlantParams(NamedTuple):
 
 def translational_inputs(phi: Array, theta: Array, psi: Array) -> tuple[Array, Array]:
     """The attitude terms u5, u6 of Eq. 6 (and of Eq. 9 with the actual angles)."""
-    (s_phi, c_phi), (s_theta, _), (s_psi, c_psi) = map(fm.sincos, (phi, theta, psi))
+    return _u56(*map(fm.sincos, (phi, theta, psi)))
+
+
+def _u56(sc_phi, sc_theta, sc_psi) -> tuple[Array, Array]:
+    (s_phi, c_phi), (s_theta, _), (s_psi, c_psi) = sc_phi, sc_theta, sc_psi
     u5 = c_phi * s_theta * c_psi + s_phi * s_psi
     u6 = c_phi * s_theta * s_psi - s_phi * c_psi
     return u5, u6
@@ -70,8 +74,9 @@ def accelerations(p: PlantParams, state: Array, u: Array, d: Array) -> Array:
     _, phi, theta, psi, _, _ = (state[i] for i in range(6))
     dz, dphi, dtheta, dpsi, dx, dy = (state[6 + i] for i in range(6))
     u1, u2, u3, u4 = u[0], u[1], u[2], u[3]
-    u5, u6 = translational_inputs(phi, theta, psi)
-    ddz = -p.g - p.kz / p.m * dz + fm.cos(phi) * fm.cos(theta) / p.m * u1 + d[0]
+    sc_phi, sc_theta, sc_psi = map(fm.sincos, (phi, theta, psi))
+    u5, u6 = _u56(sc_phi, sc_theta, sc_psi)
+    ddz = -p.g - p.kz / p.m * dz + sc_phi[1] * sc_theta[1] / p.m * u1 + d[0]
     ddphi = (p.Iy - p.Iz) / p.Ix * dpsi * dtheta + u2 / p.Ix + d[1]
     ddtheta = (p.Iz - p.Ix) / p.Iy * dpsi * dphi + u3 / p.Iy + d[2]
     ddpsi = (p.Ix - p.Iy) / p.Iz * dtheta * dphi + u4 / p.Iz + d[3]
