@@ -76,7 +76,8 @@ def _healthy(X: Array, e: Array, u: Array, cfg: SimConfig) -> Array:
 
 
 def _parts(controller: Controller, params, sc: Scenario, cfg: SimConfig):
-    """``(carry0, step, finish)`` of one closed loop: ``step(carry, k) -> (carry, out)``."""
+    """``(init, step, finish)`` of one closed loop: ``init() -> carry``,
+    ``step(carry, k) -> (carry, out)``, ``finish(carry) -> metrics``."""
     dtype, lanes = sc.x0.dtype, lane_shape(sc)
     dt = jnp.asarray(cfg.dt, dtype)
     windows = jnp.asarray(cfg.windows, dtype).reshape((-1, 2) + (1,) * len(lanes))
