@@ -1,5 +1,7 @@
 """Gain tuning by gradient descent through the closed loop (``jaxquad tune``; docs/tuning.md).
 
+``jaxquad.tune.tune(cfg, out)`` runs the whole workflow (tune, write, held-out evaluation).
+
 Modules: :mod:`~jaxquad.tune.config` (TOML schema), :mod:`~jaxquad.tune.params` (log-gain
 decision variables), :mod:`~jaxquad.tune.loss`, :mod:`~jaxquad.tune.problem`,
 :mod:`~jaxquad.tune.loop` (optax multi-start loop, checkpoints), :mod:`~jaxquad.tune.search`
@@ -7,6 +9,7 @@ decision variables), :mod:`~jaxquad.tune.loss`, :mod:`~jaxquad.tune.problem`,
 :mod:`~jaxquad.tune.cli`. Importing it initialises nothing.
 """
 
+from jaxquad.tune.api import TuneOutcome, tune
 from jaxquad.tune.config import TuneConfig, load_tune_config, parse_tune_config
 from jaxquad.tune.loop import TuneResult, make_optimizer, run_gradient
 from jaxquad.tune.loss import TERMS, loss_terms
@@ -18,6 +21,7 @@ __all__ = [
     "Problem",
     "TERMS",
     "TuneConfig",
+    "TuneOutcome",
     "TuneResult",
     "gain_space",
     "load_tune_config",
@@ -27,4 +31,5 @@ __all__ = [
     "objective",
     "parse_tune_config",
     "run_gradient",
+    "tune",
 ]

@@ -9,7 +9,6 @@ Outputs (atomic): ``gains.toml`` (a ``[ptcm]``/``[cmtc]`` fragment for ``jaxquad
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 from jaxquad.cli.paths import check_out_dir
@@ -48,16 +47,10 @@ def run(args) -> int:
     out = Path(args.out)
     _check_out(out, args.resume)
 
-    import numpy as np
     from tqdm import tqdm
 
-    from jaxquad.tune import heldout, outputs
-    from jaxquad.tune.loop import run_gradient
-    from jaxquad.tune.problem import make_problem
-    from jaxquad.tune.search import run_random
+    from jaxquad.tune.api import tune
 
-    out.mkdir(parents=True, exist_ok=True)
-    problem = make_problem(cfg)
     bar = None
 
     def progress(it, n, loss, val):
@@ -70,39 +63,15 @@ def run(args) -> int:
         bar.update(1)
 
     print(
-        f"tuning {cfg.controller} ({cfg.method}): {problem.space.size} log-gains, "
-        f"{cfg.starts.count} starts x {cfg.train.seeds} seeds x {cfg.train.duration:g} s",
+        f"tuning {cfg.controller} ({cfg.method}): {cfg.starts.count} starts x "
+        f"{cfg.train.seeds} seeds x {cfg.train.duration:g} s",
         flush=True,
     )
-    hist = lambda cols, rows: outputs.write_csv(out / "history.csv", cols, rows)  # noqa: E731
-    if cfg.method == "gradient":
-        res = run_gradient(cfg, problem, out, resume=args.resume, progress=progress, on_rows=hist)
-    else:
-        res = run_random(cfg, problem, progress=progress)
+    res = tune(cfg, out, resume=args.resume, progress=progress)
     if bar is not None:
         bar.close()
-    hist(res.columns, res.rows)
-    base = problem.params.gains
-    tuned = problem.space.from_log(np.asarray(res.theta, problem.dtype), base)
-    outputs.atomic_write(
-        out / "gains.toml",
-        outputs.gains_toml(
-            cfg.controller,
-            tuned,
-            f"jaxquad tune {Path(args.config).name}: start {res.start}, "
-            f"validation loss {res.val_loss[min(res.start, len(res.val_loss) - 1)]:.6g}",
-        ),
-    )
-    outputs.write_csv(out / "timings.csv", ("iteration", "seconds"), res.timings)
-    if len(res.rows):
-        outputs.loss_figure(out / "loss.png", res.columns, res.rows, problem.space.names)
-    if cfg.heldout.seeds:
-        t0 = time.perf_counter()
-        m = heldout.evaluate_heldout(cfg, problem, [tuned, base])
-        summary = heldout.summarise(cfg, problem, m)
-        summary["seconds"] = time.perf_counter() - t0
-        outputs.write_json(out / "heldout.json", summary)
-        outputs.heldout_figure(out / "heldout.png", m, summary)
+    summary = res.heldout
+    if summary is not None:
         ci = summary["tracking_improvement_ci"]
         print(
             f"held-out ({summary['n_seeds']} seeds, {cfg.heldout.duration:g} s): "

@@ -138,7 +138,8 @@ def run_gradient(
 ):
     """Run the optax loop; returns a :class:`TuneResult`. ``out/checkpoint.npz`` is written
     every ``optimizer.checkpoint_every`` iterations (and read first if ``resume``);
-    ``on_rows(columns, rows)`` is called after each checkpoint (to write history.csv)."""
+    ``on_rows(columns, rows)`` is called after each checkpoint (to write history.csv).
+    ``out=None``: no checkpoints."""
     opt = make_optimizer(cfg.optimizer)
     theta0, lr_mult = initial_thetas(cfg, problem)
     dt = problem.dtype
@@ -150,8 +151,8 @@ def run_gradient(
     best_theta, best_val, val_latest = np.asarray(theta), np.full(K, np.inf), np.full(K, np.inf)
     rows: list[np.ndarray] = []
     it0 = 0
-    ckpt = out / CHECKPOINT
-    if resume and ckpt.exists():
+    ckpt = out / CHECKPOINT if out is not None else None
+    if resume and ckpt is not None and ckpt.exists():
         z = np.load(ckpt)
         it0 = int(z["iteration"])
         theta = jnp.asarray(z["theta"])
@@ -195,7 +196,7 @@ def run_gradient(
         timings.append((it, time.perf_counter() - t1))
         if progress is not None:
             progress(it, n_it, terms["total"][b], val_latest[b])
-        if (it + 1) % cfg.optimizer.checkpoint_every == 0 or it + 1 == n_it:
+        if ckpt is not None and ((it + 1) % cfg.optimizer.checkpoint_every == 0 or it + 1 == n_it):
             leaves = jax.tree.leaves(opt_state)
             _atomic_savez(
                 ckpt,

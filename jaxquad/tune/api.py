@@ -1,0 +1,71 @@
+"""One call for the whole tuning workflow: :func:`tune` (what ``jaxquad tune`` and the
+notebooks run). Tune (gradient or random search), write the outputs, evaluate tuned vs base
+gains on the held-out seeds."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["TuneOutcome", "tune"]
+
+
+class TuneOutcome(NamedTuple):
+    gains: object  # tuned gains (the controller's gains NamedTuple)
+    base: object  # the starting (Table 2 unless base_config) gains
+    result: object  # jaxquad.tune.loop.TuneResult (history rows, winning start, timings)
+    heldout: dict | None  # heldout.json's content (None if heldout.seeds = 0)
+    heldout_metrics: dict | None  # per-seed metrics (2, S, ...) of tuned and base
+    problem: object  # jaxquad.tune.problem.Problem
+
+
+def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=None):
+    """Run the tuning of a :class:`~jaxquad.tune.config.TuneConfig` and return a
+    :class:`TuneOutcome`.
+
+    With ``out`` (a directory), write ``gains.toml``, ``history.csv``, ``timings.csv``,
+    ``loss.png``, ``heldout.json``, ``heldout.png`` and the checkpoints there (``resume``
+    continues from ``out/checkpoint.npz``); with ``out=None`` nothing is written and the
+    gradient loop keeps no checkpoint. ``progress(it, n, loss, val)`` is called once per
+    iteration (per chunk in random search).
+    """
+    from jaxquad.tune import heldout, outputs
+    from jaxquad.tune.loop import run_gradient
+    from jaxquad.tune.problem import make_problem
+    from jaxquad.tune.search import run_random
+
+    out = Path(out) if out is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    problem = make_problem(cfg)
+    hist = None
+    if out is not None:
+        hist = lambda cols, rows: outputs.write_csv(out / "history.csv", cols, rows)  # noqa: E731
+    if cfg.method == "gradient":
+        res = run_gradient(cfg, problem, out, resume=resume, progress=progress, on_rows=hist)
+    else:
+        res = run_random(cfg, problem, progress=progress)
+    base = problem.params.gains
+    tuned = problem.space.from_log(np.asarray(res.theta, problem.dtype), base)
+    summary = m = None
+    if cfg.heldout.seeds:
+        t0 = time.perf_counter()
+        m = heldout.evaluate_heldout(cfg, problem, [tuned, base])
+        summary = heldout.summarise(cfg, problem, m)
+        summary["seconds"] = time.perf_counter() - t0
+    if out is not None:
+        hist(res.columns, res.rows)
+        val = res.val_loss[min(res.start, len(res.val_loss) - 1)]
+        header = f"jaxquad tune ({cfg.controller}, {cfg.method}): start {res.start}, "
+        header += f"validation loss {val:.6g}"
+        outputs.atomic_write(out / "gains.toml", outputs.gains_toml(cfg.controller, tuned, header))
+        outputs.write_csv(out / "timings.csv", ("iteration", "seconds"), res.timings)
+        if len(res.rows):
+            outputs.loss_figure(out / "loss.png", res.columns, res.rows, problem.space.names)
+        if summary is not None:
+            outputs.write_json(out / "heldout.json", summary)
+            outputs.heldout_figure(out / "heldout.png", m, summary)
+    return TuneOutcome(tuned, base, res, summary, m, problem)
