@@ -95,8 +95,17 @@ def test_smoke_run_through_the_cli(tmp_path):
 
 
 def test_resume_after_kill_is_bit_identical(tmp_path):
+    """Also with the random-search initialiser (``starts.init = "random"``): the resumed run
+    restores the starts from the checkpoint instead of searching again."""
     opt = {"iterations": 14, "checkpoint_every": 2}
-    cfg = _variant(tmp_path, "long.toml", optimizer=opt, heldout={"seeds": 0})
+    cfg = _variant(
+        tmp_path,
+        "long.toml",
+        optimizer=opt,
+        heldout={"seeds": 0},
+        starts={"init": "random"},
+        random={"samples": 7, "chunk": 4},
+    )
     ref = tmp_path / "ref"
     assert _tune(cfg, "--out", ref).wait(timeout=600) == 0
     out = tmp_path / "killed"
@@ -121,6 +130,8 @@ def test_resume_after_kill_is_bit_identical(tmp_path):
     assert _tune(cfg, "--out", out, "--resume").wait(timeout=600) == 0
     for f in ("gains.toml", "history.csv"):
         assert (out / f).read_bytes() == (ref / f).read_bytes(), f
+    timings = np.genfromtxt(ref / "timings.csv", delimiter=",", names=True)
+    assert timings["iteration"][0] == -2  # the random search ran (once, before the loop)
 
 
 @pytest.mark.parametrize(

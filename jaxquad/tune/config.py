@@ -37,7 +37,8 @@ class _M(BaseModel):
 class Starts(_M):
     count: PosInt = 1  # K, multi-start
     table2: bool = True  # start 0 is the base gains (Table 2 unless base_config says otherwise)
-    perturb: Pair = [0.25, 4.0]  # other starts: base x log-uniform multiplier per entry
+    init: Literal["perturb", "random"] = "perturb"  # the other starts: perturbed / random search
+    perturb: Pair = [0.25, 4.0]  # init = perturb: base x log-uniform multiplier per entry
     learning_rates: list[Pos] | None = None  # per start, cycled; None: optimizer.learning_rate
 
 

@@ -63,20 +63,40 @@ def make_optimizer(ocfg) -> optax.GradientTransformation:
     return optax.apply_if_finite(inner, max_consecutive_errors=2**30)
 
 
-def initial_thetas(cfg, problem: Problem) -> tuple[np.ndarray, np.ndarray]:
-    """``(theta0 (K, n), lr_mult (K,))``: start 0 is the base gains (if ``starts.table2``),
-    the others the base times log-uniform multipliers in ``starts.perturb`` per entry."""
+def initial_thetas(cfg, problem: Problem, progress=None) -> tuple[np.ndarray, np.ndarray, list]:
+    """``(theta0 (K, n), lr_mult (K,), timings)``: start 0 is the base gains (if
+    ``starts.table2``); the others are the base times log-uniform multipliers in
+    ``starts.perturb`` per entry (``starts.init = "perturb"``) or the best sets of a random
+    search (``"random"``: :func:`~jaxquad.tune.search.rank_random` on the training seeds of
+    iteration 0; its timings are returned, iteration -2)."""
     K, space = cfg.starts.count, problem.space
     base = space.to_log(problem.params.gains)
-    rng = np.random.default_rng(cfg.seed)
-    lo, hi = np.log(cfg.starts.perturb)
-    theta = base + rng.uniform(lo, hi, size=(K, space.size))
+    timings = []
+    if cfg.starts.init == "random":
+        from jaxquad.tune.search import rank_random  # search imports this module
+
+        t0 = time.perf_counter()
+        rk = rank_random(cfg, problem, progress)
+        timings.append((-2, time.perf_counter() - t0))
+        order = np.argsort(rk.totals, kind="stable")
+        order = order[order != 0] if cfg.starts.table2 else order  # row 0 is the base
+        theta = rk.thetas[np.resize(order, K)]
+    else:
+        rng = np.random.default_rng(cfg.seed)
+        lo, hi = np.log(cfg.starts.perturb)
+        theta = base + rng.uniform(lo, hi, size=(K, space.size))
     if cfg.starts.table2:
-        theta[0] = base
+        theta = np.concatenate([base[None], theta[: K - 1]])
     theta = np.clip(theta, space.log_lo, space.log_hi)
+    return theta, lr_multipliers(cfg), timings
+
+
+def lr_multipliers(cfg) -> np.ndarray:
+    """(K,) per-start learning rate / ``optimizer.learning_rate`` (``starts.learning_rates``
+    cycled over the starts)."""
     rates = cfg.starts.learning_rates or [cfg.optimizer.learning_rate]
-    mult = np.array([rates[k % len(rates)] for k in range(K)]) / cfg.optimizer.learning_rate
-    return theta, mult
+    K = cfg.starts.count
+    return np.array([rates[k % len(rates)] for k in range(K)]) / cfg.optimizer.learning_rate
 
 
 def train_seeds(cfg, it: int) -> np.ndarray:
@@ -141,7 +161,11 @@ def run_gradient(
     ``on_rows(columns, rows)`` is called after each checkpoint (to write history.csv).
     ``out=None``: no checkpoints."""
     opt = make_optimizer(cfg.optimizer)
-    theta0, lr_mult = initial_thetas(cfg, problem)
+    if resume and out is not None and (out / CHECKPOINT).exists():  # theta from the checkpoint
+        theta0, lr_mult, timings = np.zeros((cfg.starts.count, problem.space.size)), None, []
+        lr_mult = lr_multipliers(cfg)
+    else:
+        theta0, lr_mult, timings = initial_thetas(cfg, problem)
     dt = problem.dtype
     theta = jnp.asarray(theta0, dt)
     opt_state = jax.vmap(opt.init)(theta)
@@ -164,7 +188,6 @@ def run_gradient(
     step, validate = build(problem, opt)
     p, sc = problem.params, problem.scenario
     vs = jnp.asarray(val_seeds(cfg))
-    timings = []
     t0 = time.perf_counter()
     step = step.lower(theta, opt_state, lr_mult, jnp.asarray(train_seeds(cfg, 0)), p, sc).compile()
     validate = validate.lower(theta, vs, p, sc).compile()

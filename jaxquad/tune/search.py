@@ -1,9 +1,11 @@
-"""Random search baseline (``method = "random"``): gain sets log-uniform in a box around the
-base, evaluated forward on the training seed pool, the best few re-ranked on validation."""
+"""Random search (``method = "random"``, and ``starts.init = "random"``'s initialiser): gain
+sets log-uniform in a box around the base, evaluated forward on the training seeds of
+iteration 0, the best few re-ranked on validation."""
 
 from __future__ import annotations
 
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -13,13 +15,20 @@ from jaxquad.tune.loop import TuneResult, columns, train_seeds, val_seeds
 from jaxquad.tune.loss import TERMS
 from jaxquad.tune.problem import Problem, objective
 
-__all__ = ["run_random"]
+__all__ = ["Ranking", "rank_random", "run_random"]
 
 
-def run_random(cfg, problem: Problem, progress=None) -> TuneResult:
-    """Sample ``random.samples`` sets (plus the base), keep the ``starts.count`` best on
-    the training seeds (``train_seeds(0)``), return the best of those on validation. One
-    history row per chunk: the best-so-far set's terms (``grad_norm`` = 0)."""
+class Ranking(NamedTuple):
+    thetas: np.ndarray  # (n_sets, n) the base (row 0) and the samples, log-gains
+    totals: np.ndarray  # (n_sets,) training loss (inf where not finite)
+    rows: list  # history rows: the best-so-far set after each chunk
+    timings: list  # (chunk, seconds), -1 = compilation
+
+
+def rank_random(cfg, problem: Problem, progress=None) -> Ranking:
+    """Sample ``random.samples`` sets (plus the base, row 0) log-uniform in ``random.box`` x
+    base, score them on ``train_seeds(cfg, 0)`` in chunks of ``random.chunk`` (one compiled
+    program). The rng is ``cfg.seed``: the same config gives the same sets."""
     r, space = cfg.random, problem.space
     base = space.to_log(problem.params.gains)
     rng = np.random.default_rng(cfg.seed)
@@ -36,7 +45,7 @@ def run_random(cfg, problem: Problem, progress=None) -> TuneResult:
     x0 = jnp.asarray(thetas_p[: r.chunk], problem.dtype)
     f = f.lower(x0, seeds, p, sc).compile()
     timings = [(-1, time.perf_counter() - t0)]
-    cols, rows, totals, all_terms = columns(space), [], [], []
+    rows, totals, all_terms = [], [], []
     for c in range(0, pad, r.chunk):
         t1 = time.perf_counter()
         terms = f(jnp.asarray(thetas_p[c : c + r.chunk], problem.dtype), seeds, p, sc)
@@ -52,13 +61,21 @@ def run_random(cfg, problem: Problem, progress=None) -> TuneResult:
         timings.append((c // r.chunk, time.perf_counter() - t1))
         if progress is not None:
             progress(c // r.chunk, pad // r.chunk, bt["total"], np.nan)
-    tot = np.concatenate(totals)[:n]
-    top = np.argsort(tot)[: cfg.starts.count]
+    return Ranking(thetas, np.concatenate(totals)[:n], rows, timings)
+
+
+def run_random(cfg, problem: Problem, progress=None) -> TuneResult:
+    """Random search: keep the ``starts.count`` best sets of :func:`rank_random` on the
+    training seeds, return the best of those on validation. One history row per chunk: the
+    best-so-far set's terms (``grad_norm`` = 0)."""
+    rk = rank_random(cfg, problem, progress)
+    r, thetas = cfg.random, rk.thetas
+    p, sc = problem.params, problem.scenario
+    top = np.argsort(rk.totals, kind="stable")[: min(cfg.starts.count, r.chunk)]
     vt = np.concatenate([thetas[top], np.repeat(thetas[top[-1:]], r.chunk, 0)])[: r.chunk]
-    if len(top) > r.chunk:
-        top = top[: r.chunk]
     fv = jax.jit(lambda th, s, p, sc: objective(problem, p, sc, th, s)[1]["total"])
     val = np.asarray(fv(jnp.asarray(vt, problem.dtype), jnp.asarray(val_seeds(cfg)), p, sc))
     val = np.where(np.isfinite(val[: len(top)]), val[: len(top)], np.inf)
     k = int(np.argmin(val))
-    return TuneResult(thetas[top[k]], int(top[k]), val, cols, np.stack(rows), timings)
+    cols = columns(problem.space)
+    return TuneResult(thetas[top[k]], int(top[k]), val, cols, np.stack(rk.rows), rk.timings)
