@@ -18,6 +18,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 import jaxquad as jq
@@ -205,3 +206,50 @@ def test_no_nan_gradient_when_a_start_diverges(f64_problem):
     assert int(terms["diverged"][1]) == 2 and int(terms["diverged"][0]) == 0
     assert np.all(np.isfinite(G))
     assert np.isfinite(float(terms["total"][1]))
+
+
+def test_loss_terms_against_a_hand_computed_example():
+    """Every term of tune.loss on made-up metrics (G=2 gain sets, S=3 seeds, one window)
+    against an explicit NumPy loop over seeds and axes."""
+    from jaxquad.tune.loss import loss_terms, weights
+
+    rng = np.random.default_rng(3)
+    m = {
+        "ms": rng.uniform(0, 1e-4, (2, 3, 1, 6)),
+        "effort": rng.uniform(0, 10, (2, 3, 1, 4)),
+        "du_ms": rng.uniform(0, 1e-6, (2, 3, 1, 4)),
+        "chattering": rng.uniform(0, 1, (2, 3, 1, 4)),
+        "divergence_penalty": rng.uniform(0, 1e-3, (2, 3, 1)),
+    }
+    lc = parse_tune_config(
+        dict(loss=dict(q=[1, 2, 3, 4, 5, 6], rho_u=[1e-3, 0, 0, 0], rho_c=7.0, rho_tv=[0, 1, 2, 3]))
+    ).loss
+    t = {k: np.asarray(v) for k, v in loss_terms(m, weights(lc, jnp.float64)).items()}
+    for g in range(2):
+        pos = att = eff = cha = div = 0.0
+        for s in range(3):
+            ms = m["ms"][g, s, 0]
+            pos += (1 * ms[0] + 5 * ms[4] + 6 * ms[5]) / 3  # z, x, y
+            att += (2 * ms[1] + 3 * ms[2] + 4 * ms[3]) / 3  # phi, theta, psi
+            eff += 1e-3 * m["effort"][g, s, 0, 0] / 3
+            du, ch = m["du_ms"][g, s, 0], m["chattering"][g, s, 0]
+            cha += sum(7.0 * du[j] + j * ch[j] for j in range(4)) / 3
+            div += 1.0 * m["divergence_penalty"][g, s, 0] / 3
+        ref = dict(position=pos, attitude=att, effort=eff, chatter=cha, divergence=div)
+        for k, v in ref.items():
+            np.testing.assert_allclose(t[k][g], v, rtol=1e-12, err_msg=k)
+        np.testing.assert_allclose(t["total"][g], sum(ref.values()), rtol=1e-12)
+
+
+def test_clip_by_norm_matches_optax_and_survives_float32_overflow():
+    from jaxquad.tune.loop import clip_by_norm
+
+    g = jnp.asarray([3.0, -4.0, 12.0], jnp.float32)  # |g| = 13
+    for c in (1.0, 13.0, 100.0):
+        ref, _ = optax.clip_by_global_norm(c).update(g, optax.EmptyState())
+        got, _ = clip_by_norm(c).update(g, optax.EmptyState())
+        np.testing.assert_allclose(got, ref, rtol=1e-6)
+    big = g * 1e20  # sum of squares overflows float32; the direction must survive
+    got, _ = clip_by_norm(1.0).update(big, optax.EmptyState())
+    np.testing.assert_allclose(got, np.array([3, -4, 12]) / 13, rtol=1e-6)
+    assert np.all(np.asarray(clip_by_norm(1.0).update(g * 0, None)[0]) == 0)

@@ -74,6 +74,7 @@ class Loss(_M):
     ] * 6  # per axis z, phi, theta, psi, x, y
     rho_u: Weights4 = 0.0  # x effort (integral of u^2) per input
     rho_c: Weights4 = 0.0  # x du_ms (mean squared input increment) per input
+    rho_tv: Weights4 = 0.0  # x chattering index (total variation / duration) per input
     rho_d: Annotated[float, Field(ge=0)] = 1.0  # x divergence_penalty
 
 

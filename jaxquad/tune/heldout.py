@@ -122,5 +122,5 @@ def _per_seed(m):
     return {
         k: v.reshape((-1, 1, *v.shape[2:]))
         for k, v in m.items()
-        if k in ("ms", "effort", "du_ms", "divergence_penalty")
+        if k in ("ms", "effort", "du_ms", "chattering", "divergence_penalty")
     }

@@ -2,7 +2,7 @@
 
 One iteration is one compiled ``jax.value_and_grad`` of :func:`~jaxquad.tune.problem.objective`
 over K x S lanes, then the optimizer update vmapped over the K starts:
-``apply_if_finite(chain(clip_by_global_norm, <optimizer>(schedule)))`` (non-finite updates are
+``apply_if_finite(chain(clip_by_norm, <optimizer>(schedule)))`` (non-finite updates are
 skipped and counted per start), times a per-start learning-rate multiplier (the
 "learning-rate sets": every optax optimizer here ends in a scale by its learning rate). The
 iterate is projected onto the log-space box after each step.
@@ -34,7 +34,12 @@ __all__ = ["make_optimizer", "initial_thetas", "run_gradient", "TuneResult", "CH
 CHECKPOINT = "checkpoint.npz"
 
 
-_norm = getattr(getattr(optax, "tree", None), "norm", None) or optax.global_norm
+def _norm(g):
+    """The 2-norm of a flat gradient, scaled by its largest entry first: finite wherever
+    every entry is (a float32 gradient of ~1e20 would overflow ``sum(g**2)``)."""
+    m = jnp.max(jnp.abs(g))
+    safe = jnp.where(m > 0, m, 1.0)
+    return jnp.where(m > 0, m * jnp.sqrt(jnp.sum(jnp.square(g / safe))), 0.0)
 
 
 class TuneResult(NamedTuple):
@@ -46,8 +51,20 @@ class TuneResult(NamedTuple):
     timings: list[tuple]  # (iteration, seconds) with iteration -1 = compile
 
 
+def clip_by_norm(max_norm: float) -> optax.GradientTransformation:
+    """``optax.clip_by_global_norm`` for one flat update, with the overflow-safe
+    :func:`_norm` (optax's ``sum(g**2)`` overflows in float32 and turns the update into 0)."""
+
+    def update(updates, state, params=None):
+        n = _norm(updates)
+        scale = jnp.where(n > max_norm, max_norm / jnp.where(n > 0, n, 1.0), 1.0)
+        return updates * scale.astype(updates.dtype), state
+
+    return optax.GradientTransformation(lambda params: optax.EmptyState(), update)
+
+
 def make_optimizer(ocfg) -> optax.GradientTransformation:
-    """``apply_if_finite(chain(clip_by_global_norm, <name>(schedule)))`` from the config."""
+    """``apply_if_finite(chain(clip_by_norm, <name>(schedule)))`` from the config."""
     lr, n = ocfg.learning_rate, max(ocfg.iterations, 1)
     schedule = {
         "constant": lambda: lr,
@@ -57,9 +74,7 @@ def make_optimizer(ocfg) -> optax.GradientTransformation:
             0.0, lr, max(1, n // 10), n, lr * ocfg.decay
         ),
     }[ocfg.schedule]()
-    inner = optax.chain(
-        optax.clip_by_global_norm(ocfg.clip_norm), getattr(optax, ocfg.name)(schedule)
-    )
+    inner = optax.chain(clip_by_norm(ocfg.clip_norm), getattr(optax, ocfg.name)(schedule))
     return optax.apply_if_finite(inner, max_consecutive_errors=2**30)
 
 
