@@ -222,18 +222,28 @@ def test_loss_terms_against_a_hand_computed_example():
         "divergence_penalty": rng.uniform(0, 1e-3, (2, 3, 1)),
     }
     lc = parse_tune_config(
-        dict(loss=dict(q=[1, 2, 3, 4, 5, 6], rho_u=[1e-3, 0, 0, 0], rho_c=7.0, rho_tv=[0, 1, 2, 3]))
+        dict(
+            loss=dict(
+                q=[1, 2, 3, 4, 5, 6],
+                rho_u=[1e-3, 0, 0, 0],
+                rho_c=7.0,
+                rho_tv=[0, 1, 2, 3],
+                tv_free=[0, 0.5, 0, 0.4],
+            )
+        )
     ).loss
     t = {k: np.asarray(v) for k, v in loss_terms(m, weights(lc, jnp.float64)).items()}
     for g in range(2):
         pos = att = eff = cha = div = 0.0
+        mean_ch = m["chattering"][g, :, 0].mean(0)
+        cha = sum(j * max(mean_ch[j] - free, 0.0) for j, free in enumerate([0, 0.5, 0, 0.4]))
         for s in range(3):
             ms = m["ms"][g, s, 0]
             pos += (1 * ms[0] + 5 * ms[4] + 6 * ms[5]) / 3  # z, x, y
             att += (2 * ms[1] + 3 * ms[2] + 4 * ms[3]) / 3  # phi, theta, psi
             eff += 1e-3 * m["effort"][g, s, 0, 0] / 3
-            du, ch = m["du_ms"][g, s, 0], m["chattering"][g, s, 0]
-            cha += sum(7.0 * du[j] + j * ch[j] for j in range(4)) / 3
+            du = m["du_ms"][g, s, 0]
+            cha += sum(7.0 * du[j] for j in range(4)) / 3
             div += 1.0 * m["divergence_penalty"][g, s, 0] / 3
         ref = dict(position=pos, attitude=att, effort=eff, chatter=cha, divergence=div)
         for k, v in ref.items():

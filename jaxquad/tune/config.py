@@ -74,7 +74,8 @@ class Loss(_M):
     ] * 6  # per axis z, phi, theta, psi, x, y
     rho_u: Weights4 = 0.0  # x effort (integral of u^2) per input
     rho_c: Weights4 = 0.0  # x du_ms (mean squared input increment) per input
-    rho_tv: Weights4 = 0.0  # x chattering index (total variation / duration) per input
+    rho_tv: Weights4 = 0.0  # x max(0, seed-mean chattering index - tv_free) per input
+    tv_free: Weights4 = 0.0  # chattering index allowed before rho_tv applies (TV / s)
     rho_d: Annotated[float, Field(ge=0)] = 1.0  # x divergence_penalty
 
 

@@ -5,8 +5,10 @@ For start k, with means over the S training seeds of window w::
     position  = mean_s sum_{i in z,x,y}       q_i ms_i
     attitude  = mean_s sum_{i in phi,theta,psi} q_i ms_i
     effort    = mean_s sum_j rho_u_j effort_j        (integral of u_j^2 over the window)
-    chatter   = mean_s sum_j (rho_c_j du_ms_j        (mean squared input increment, smooth)
-                            + rho_tv_j chattering_j) (the chattering index: TV / duration)
+    chatter   = mean_s sum_j rho_c_j du_ms_j         (mean squared input increment, smooth)
+              + sum_j rho_tv_j max(0, mean_s chattering_j - tv_free_j)
+                                                     (the chattering index, TV / duration,
+                                                      above an allowance: a soft constraint)
     divergence= rho_d mean_s divergence_penalty      (smooth, finite; 1 per s after divergence)
     total     = the sum of the five
 
@@ -26,13 +28,15 @@ POS, ATT = np.array([0, 4, 5]), np.array([1, 2, 3])
 
 
 def weights(loss_cfg, dtype) -> dict:
-    """The loss weights as arrays: ``q`` (6,), ``rho_u``/``rho_c``/``rho_tv`` (4,), ``rho_d``."""
+    """The loss weights as arrays: ``q`` (6,), ``rho_u``/``rho_c``/``rho_tv``/``tv_free`` (4,),
+    ``rho_d``."""
     vec4 = lambda v: jnp.broadcast_to(jnp.asarray(v, dtype), (4,))  # noqa: E731
     return dict(
         q=jnp.asarray(loss_cfg.q, dtype),
         rho_u=vec4(loss_cfg.rho_u),
         rho_c=vec4(loss_cfg.rho_c),
         rho_tv=vec4(loss_cfg.rho_tv),
+        tv_free=vec4(loss_cfg.tv_free),
         rho_d=jnp.asarray(loss_cfg.rho_d, dtype),
     )
 
@@ -45,13 +49,11 @@ def loss_terms(metrics: dict, w: dict, window: int = 0) -> dict:
         position=jnp.mean(jnp.sum(wq[..., POS], -1), 1),
         attitude=jnp.mean(jnp.sum(wq[..., ATT], -1), 1),
         effort=jnp.mean(jnp.sum(metrics["effort"][:, :, window] * w["rho_u"], -1), 1),
-        chatter=jnp.mean(
-            jnp.sum(
-                metrics["du_ms"][:, :, window] * w["rho_c"]
-                + metrics["chattering"][:, :, window] * w["rho_tv"],
-                -1,
-            ),
-            1,
+        chatter=jnp.mean(jnp.sum(metrics["du_ms"][:, :, window] * w["rho_c"], -1), 1)
+        + jnp.sum(
+            w["rho_tv"]
+            * jnp.maximum(jnp.mean(metrics["chattering"][:, :, window], 1) - w["tv_free"], 0.0),
+            -1,
         ),
         divergence=w["rho_d"] * jnp.mean(metrics["divergence_penalty"][:, :, window], 1),
     )
