@@ -64,7 +64,9 @@ def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=N
         outputs.atomic_write(out / "gains.toml", outputs.gains_toml(cfg.controller, tuned, header))
         outputs.write_csv(out / "timings.csv", ("iteration", "seconds"), res.timings)
         if len(res.rows):
-            outputs.loss_figure(out / "loss.png", res.columns, res.rows, problem.space.names)
+            base_vals = np.exp(problem.space.to_log(base))
+            names = problem.space.names
+            outputs.loss_figure(out / "loss.png", res.columns, res.rows, names, base_vals)
         if summary is not None:
             outputs.write_json(out / "heldout.json", summary)
             outputs.heldout_figure(out / "heldout.png", m, summary)

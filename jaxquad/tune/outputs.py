@@ -60,7 +60,9 @@ def _png(fig, path: Path) -> None:
     atomic_write(path, buf.getvalue())
 
 
-def loss_figure(path: Path, columns, rows, gain_names) -> None:
+def loss_figure(path: Path, columns, rows, gain_names, base=None) -> None:
+    """Loss terms and gains (relative to ``base``, default iteration 0) per iteration, of the
+    start best on the latest validation (dotted lines: that start changes)."""
     from matplotlib.figure import Figure
 
     col = {c: i for i, c in enumerate(columns)}
@@ -73,10 +75,15 @@ def loss_figure(path: Path, columns, rows, gain_names) -> None:
             ax1.semilogy(it, np.where(y > 0, y, np.nan), label=t, lw=2 if "total" in t else 1)
     ax1.set(xlabel="iteration", ylabel="loss (best start)", title="loss terms")
     ax1.legend(fontsize=7)
-    for g in gain_names:
+    start = rows[:, col["start"]]
+    for ax in (ax1, ax2):
+        for x in it[1:][np.diff(start) != 0]:
+            ax.axvline(x - 0.5, color="0.6", ls=":", lw=1)
+    for j, g in enumerate(gain_names):
         y = rows[:, col[g]]
-        ax2.semilogy(it, y / y[0], label=g, lw=1)
-    ax2.set(xlabel="iteration", ylabel="gain / gain at iteration 0", title="tuned gains")
+        ax2.semilogy(it, y / (base[j] if base is not None else y[0]), label=g, lw=1)
+    ref = "base (Table 2)" if base is not None else "iteration 0"
+    ax2.set(xlabel="iteration", ylabel=f"gain / {ref}", title="gains of the best start")
     if len(gain_names) <= 18:
         ax2.legend(fontsize=6, ncol=2)
     _png(fig, path)
