@@ -55,6 +55,7 @@ from jaxquad.sim.metrics import Metrics
 
 __all__ = [
     "run",
+    "trajectories",
     "BatchResult",
     "Table",
     "read_csv",
@@ -339,6 +340,47 @@ def run(
         env_steps_per_s=steps / run_s,
     )
     return BatchResult(cols, gain_columns, Metrics(**metrics), trajs, info)
+
+
+def trajectories(
+    controller,
+    params,
+    seeds: Sequence[int] | np.ndarray,
+    gain_sets=None,
+    *,
+    gain_index: int = 0,
+    family: DisturbanceFamily | None = None,
+    scenario: Scenario | None = None,
+    cfg: SimConfig | None = None,
+    dtype=jnp.float32,
+) -> dict[str, np.ndarray]:
+    """Decimated trajectories of gain set ``gain_index`` on each of ``seeds``, stacked with a
+    leading seed axis (``t`` (S, T), ``X`` (S, T, 12), ``e`` (S, T, 6), ``u`` (S, T, 4), ...).
+
+    The same unbatched program, and so the same numbers, as ``run(...,
+    trajectories_for=[(seed, gain_index), ...])`` with the same arguments (compiled once per
+    controller, family structure and ``cfg``; new seeds or gains reuse it). ``cfg.decimate``
+    must be > 0. For worst cases or envelopes picked from a :func:`run` table.
+    """
+    cfg = SimConfig(decimate=10) if cfg is None else cfg
+    if cfg.decimate <= 0:
+        raise ValueError("trajectories needs cfg.decimate > 0 (the trajectory sampling)")
+    dtype = np.dtype(dtype)
+    if dtype == np.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("dtype=float64 needs jax_enable_x64 (JAX_ENABLE_X64=1 or jax.config)")
+    seeds = np.asarray(seeds).reshape(-1)
+    if seeds.size == 0 or not np.issubdtype(seeds.dtype, np.integer):
+        raise ValueError("seeds must be a non-empty sequence of integers")
+    if seeds.min() < 0 or seeds.max() >= 2**31:
+        raise ValueError("seeds must satisfy 0 <= seed < 2**31")
+    base, family = _resolve_scenario(scenario, family, dtype)
+    params = cast(params, dtype)
+    gains = _host_gains(params, gain_sets, dtype)
+    runs = [
+        _trajectory(controller, family, cfg, params, base, gains, int(s), int(gain_index))._asdict()
+        for s in seeds
+    ]
+    return {k: np.stack([r[k] for r in runs]) for k in runs[0]}
 
 
 def _trajectory(controller, family, cfg, params, base, gains, seed, j):

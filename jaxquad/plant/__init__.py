@@ -1,6 +1,7 @@
 """The plant side of a rollout: Eq. 6 dynamics, disturbances d1..d6 and parameter variations,
 the helix reference and Eq. 10, the scenario pytree, seeded disturbance families, RK4."""
 
+from jaxquad.plant.disturbance import gust_signal
 from jaxquad.plant.dynamics import (
     N_STATE,
     PlantParams,
@@ -23,6 +24,7 @@ __all__ = [
     "accelerations",
     "cast",
     "check_family",
+    "gust_signal",
     "hover_thrust",
     "open_loop",
     "paper_scenario",

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-__all__ = ["controller_figures"]
+__all__ = ["controller_figures", "paper_figures"]
 
 _POS = [(4, "x", "m"), (5, "y", "m"), (0, "z", "m")]
 _ATT = [(1, r"\phi", "rad"), (2, r"\theta", "rad"), (3, r"\psi", "rad")]
@@ -42,18 +42,24 @@ def _focus(ax, t, y):
         )
 
 
-def _save(fig, path: Path) -> Path:
+def _finish(fig) -> Figure:
     fig.axes[-1].set_xlabel("t (s)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    return path
+    return fig
 
 
-def controller_figures(name: str, traj: dict, out: Path) -> list[Path]:
-    """Write the PNG figures of one run into ``out``; returns their paths."""
+def paper_figures(name: str, traj: dict) -> dict[str, Figure]:
+    """The paper's Figures 15-28 of one run as :class:`~matplotlib.figure.Figure` objects,
+    keyed by file stem (``position_errors``, ``attitude_errors``, ``position_tracking``,
+    ``attitude_tracking``, ``path3d_0-<T>``, ``path3d_0-4``, ``controls``).
+
+    ``traj`` is a trajectory of :func:`jaxquad.report.paper.simulate` (``t``, ``X``, ``X_d``,
+    ``e``, ``u``, ``windows``). No pyplot: in Jupyter a figure shows as the value of a cell or
+    with ``display(fig)``; ``fig.savefig(path)`` writes it.
+    """
     t, X, Xd, e, u = traj["t"], traj["X"], traj["X_d"], traj["e"], traj["u"]
     N = name.upper()
-    paths = []
+    figs = {}
     for rows, kind, fig_no in ((_POS, "position", "15/16"), (_ATT, "attitude", "17/18")):
         fig, axes = _stack(3, f"{N}: {kind} tracking errors (paper Fig. {fig_no})")
         for ax, (i, sym, unit) in zip(axes, rows, strict=True):
@@ -61,7 +67,7 @@ def controller_figures(name: str, traj: dict, out: Path) -> list[Path]:
             _focus(ax, t, e[:, i])
             ax.set_ylabel(f"$e_{{{sym}}}$ ({unit})")
             ax.grid(alpha=0.3)
-        paths.append(_save(fig, out / f"{kind}_errors.png"))
+        figs[f"{kind}_errors"] = _finish(fig)
     for rows, kind, fig_no in ((_POS, "position", "19/20"), (_ATT, "attitude", "21/22")):
         fig, axes = _stack(3, f"{N}: {kind} and reference (paper Fig. {fig_no})")
         for ax, (i, sym, unit) in zip(axes, rows, strict=True):
@@ -70,7 +76,7 @@ def controller_figures(name: str, traj: dict, out: Path) -> list[Path]:
             ax.set_ylabel(f"${sym}$ ({unit})")
             ax.grid(alpha=0.3)
         axes[0].legend(loc="upper right", fontsize=8)
-        paths.append(_save(fig, out / f"{kind}_tracking.png"))
+        figs[f"{kind}_tracking"] = _finish(fig)
     duration = float(traj["windows"][0][1])
     for t_end, fig_no in ((duration, "23/24"), (4.0, "25/26")):
         m = t <= t_end
@@ -84,14 +90,23 @@ def controller_figures(name: str, traj: dict, out: Path) -> list[Path]:
         ax.legend(fontsize=8)
         ax.set_title(f"{N}: 3D path over [0, {t_end:g}] s (paper Fig. {fig_no})")
         fig.tight_layout()
-        p = out / f"path3d_0-{t_end:g}.png"
-        fig.savefig(p, dpi=110)
-        paths.append(p)
+        figs[f"path3d_0-{t_end:g}"] = fig
     fig, axes = _stack(4, f"{N}: control laws (paper Fig. 27/28)")
     for j, (ax, (sym, unit)) in enumerate(zip(axes, _U, strict=True)):
         ax.plot(t, u[:, j], lw=0.8)
         _focus(ax, t, u[:, j])
         ax.set_ylabel(f"${sym}$ ({unit})")
         ax.grid(alpha=0.3)
-    paths.append(_save(fig, out / "controls.png"))
+    figs["controls"] = _finish(fig)
+    return figs
+
+
+def controller_figures(name: str, traj: dict, out: Path) -> list[Path]:
+    """Write the PNG figures of one run (:func:`paper_figures`) into ``out``; returns their
+    paths."""
+    paths = []
+    for stem, fig in paper_figures(name, traj).items():
+        path = Path(out) / f"{stem}.png"
+        fig.savefig(path, dpi=110)
+        paths.append(path)
     return paths

@@ -12,7 +12,7 @@ import numpy as np
 
 from jaxquad.batch.results import window_label
 
-__all__ = ["figures"]
+__all__ = ["figure", "figures"]
 
 
 def _png(fig, path: Path) -> None:
@@ -37,8 +37,9 @@ def _rows(summary, name):
     return {k: v[sel] for k, v in summary.data.items()}
 
 
-def figures(out: Path, cfg, space, summary) -> list[str]:
-    """Write the figures that fit the sweep's space; returns their file names."""
+def figure(cfg, space, summary):
+    """The figure that fits the sweep's space: ``(file name, matplotlib Figure)``: a heat map
+    (2-D grid), the metric against the parameter (1-D grid) or a ranking (otherwise)."""
     from matplotlib.figure import Figure
 
     col, label = _metric(cfg, summary)
@@ -47,8 +48,7 @@ def figures(out: Path, cfg, space, summary) -> list[str]:
         fig = Figure(figsize=(5.2 * len(names), 4.4), layout="constrained")
         for ax, name in zip(np.atleast_1d(fig.subplots(1, len(names))), names, strict=True):
             _heatmap(fig, ax, space, _rows(summary, name), col, label, name)
-        _png(fig, out / "heatmap.png")
-        return ["heatmap.png"]
+        return "heatmap.png", fig
     if space.kind == "grid" and len(space.names) == 1:
         fig = Figure(figsize=(10, 4.2), layout="constrained")
         ax1, ax2 = fig.subplots(1, 2)
@@ -62,13 +62,18 @@ def figures(out: Path, cfg, space, summary) -> list[str]:
             if _logscale(space.values[:, 0]):
                 ax.set_xscale("log")
             ax.legend(fontsize=8)
-        _png(fig, out / "metric_vs_parameter.png")
-        return ["metric_vs_parameter.png"]
+        return "metric_vs_parameter.png", fig
     fig = Figure(figsize=(11, 4.4), layout="constrained")
     ax1, ax2 = fig.subplots(1, 2)
     _ranking(ax1, ax2, space, summary, names, col, label)
-    _png(fig, out / "ranking.png")
-    return ["ranking.png"]
+    return "ranking.png", fig
+
+
+def figures(out: Path, cfg, space, summary) -> list[str]:
+    """Write the figure that fits the sweep's space (:func:`figure`); returns its file name."""
+    name, fig = figure(cfg, space, summary)
+    _png(fig, out / name)
+    return [name]
 
 
 def _logscale(v) -> bool:
