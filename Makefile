@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test test-fast lint format bench clean
+.PHONY: venv demo test test-fast lint format bench notebooks clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -35,6 +35,9 @@ format: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/jaxquad bench --json out/bench.json
+
+notebooks: $(STAMP)  # full size: executed copies with outputs -> out/notebooks/*.ipynb
+	$(BIN)/python notebooks/execute.py --out out/notebooks
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache

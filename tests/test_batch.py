@@ -321,6 +321,21 @@ def test_trajectories_only_for_requested_runs(ref):
         run(GAINS, [0], chunk_size=2, cfg=cfg, trajectories_for=[(0, 5)])
 
 
+def test_trajectories_for_a_list_of_seeds_equal_trajectories_for():
+    """batch.trajectories is the program of trajectories_for: the same arrays, stacked."""
+    cfg = CFG._replace(decimate=10)
+    r = run(GAINS, SEEDS, chunk_size=2, cfg=cfg, trajectories_for=[(3, 1), (5, 1)])
+    tr = batch.trajectories(CTRL, PARAMS, [3, 5], GAINS, gain_index=1, family=FAMILY, cfg=cfg)
+    assert tr["X"].shape == (2, 10, 12) and tr["e"].shape == (2, 10, 6)
+    for k, seed in enumerate((3, 5)):
+        for name, a in r.trajectories[(seed, 1)]._asdict().items():
+            np.testing.assert_array_equal(tr[name][k], a, err_msg=name)
+    with pytest.raises(ValueError, match="decimate"):
+        batch.trajectories(CTRL, PARAMS, [0], family=FAMILY, cfg=CFG)
+    with pytest.raises(ValueError, match="seeds"):
+        batch.trajectories(CTRL, PARAMS, [], family=FAMILY, cfg=cfg)
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import jaxquad as jq
 from jaxquad.batch.table import read_csv
 from jaxquad.cli import main
 from jaxquad.sweep import load_sweep_config, parse_sweep_config, points
@@ -259,6 +260,29 @@ def test_smoke_outputs(reference):
     m = res["rmse_x@0.05-0.1"].reshape(6, 2)
     np.testing.assert_allclose(summ["rmse_x@0.05-0.1:mean"], m.mean(1), rtol=1e-7)
     assert cfg.chunk == 2
+
+
+def test_library_sweep_equals_the_command(reference, tmp_path):
+    """jaxquad.sweep.sweep: the command's tables in memory (out=None writes nothing), and
+    with out the command's directory (results.csv byte for byte)."""
+    import jaxquad.sweep as js
+
+    cfg, base = load_sweep_config(SMOKE)
+    got = js.sweep(cfg, base)
+    ref = read_csv(reference / "results.csv")
+    assert got.results.columns == tuple(ref)
+    for c in ref:
+        if c != "controller":
+            np.testing.assert_array_equal(got.results[c], ref[c], err_msg=c)
+    summ = read_csv(reference / "summary.csv")
+    np.testing.assert_array_equal(got.summary["rmse_x@0.05-0.1:mean"], summ["rmse_x@0.05-0.1:mean"])
+    assert got.figure.axes and got.space.shape == (3, 2)
+    out = tmp_path / "lib"
+    js.sweep(cfg, base, out)
+    assert (out / "results.csv").read_bytes() == (reference / "results.csv").read_bytes()
+    assert (out / "heatmap.png").stat().st_size > 0
+    with pytest.raises(jq.ConfigError, match="empty"):
+        js.sweep(cfg, base, out)
 
 
 def test_nonempty_dir_needs_resume_or_force(reference, tmp_path, capsys):
