@@ -25,7 +25,7 @@
 # shows where this implementation had to choose something the paper leaves open.
 #
 # **Size knob.** `JAXQUAD_FAST=1` shortens the run to 3 s (what the test suite executes);
-# without it the run is the paper's 80 s (about a minute on a 2-core laptop).
+# without it the run is the paper's 80 s (one to two minutes on a 2-core machine).
 #
 # **Precision.** Everything here stays float32, JAX's default: no global JAX setting is
 # changed. The rollout carries the state relative to the reference and uses compensated sums,

@@ -100,6 +100,14 @@ def test_simulate_both_short_float32(tmp_path, capsys):
         check_controller_dir(out / name, "0.3", 30)
     with np.load(out / "ptcm" / "trajectory.npz") as z:
         assert z["X"].dtype == np.float32
+        traj = {k: z[k] for k in z.files}
+    from matplotlib.figure import Figure
+
+    from jaxquad.report.figures import paper_figures
+
+    figs = paper_figures("ptcm", traj)  # the figures simulate saved, as Figure objects
+    assert {f"{k}.png" for k in figs} == {p.name for p in (out / "ptcm").glob("*.png")}
+    assert all(isinstance(f, Figure) for f in figs.values())
 
 
 def test_simulate_longer_than_10s_has_two_windows(tmp_path):

@@ -263,25 +263,30 @@ def test_smoke_outputs(reference):
 
 
 def test_library_sweep_equals_the_command(reference, tmp_path):
-    """jaxquad.sweep.sweep: the command's tables in memory (out=None writes nothing), and
-    with out the command's directory (results.csv byte for byte)."""
+    """jaxquad.sweep.sweep, in a user's process (x64 off, like the command): with out the
+    command's directory, results.csv byte for byte; with out=None the same table in memory
+    and nothing left on disk."""
     import jaxquad.sweep as js
 
-    cfg, base = load_sweep_config(SMOKE)
-    got = js.sweep(cfg, base)
-    ref = read_csv(reference / "results.csv")
-    assert got.results.columns == tuple(ref)
-    for c in ref:
-        if c != "controller":
-            np.testing.assert_array_equal(got.results[c], ref[c], err_msg=c)
-    summ = read_csv(reference / "summary.csv")
-    np.testing.assert_array_equal(got.summary["rmse_x@0.05-0.1:mean"], summ["rmse_x@0.05-0.1:mean"])
-    assert got.figure.axes and got.space.shape == (3, 2)
     out = tmp_path / "lib"
-    js.sweep(cfg, base, out)
-    assert (out / "results.csv").read_bytes() == (reference / "results.csv").read_bytes()
+    code = f"""
+import tempfile, pathlib, numpy as np, jaxquad.sweep as js
+cfg, base = js.load_sweep_config({str(SMOKE)!r})
+before = set(pathlib.Path(tempfile.gettempdir()).glob("jaxquad-sweep-*"))
+mem = js.sweep(cfg, base)
+assert set(pathlib.Path(tempfile.gettempdir()).glob("jaxquad-sweep-*")) == before
+disk = js.sweep(cfg, base, {str(out)!r})
+for c in mem.results.columns:
+    np.testing.assert_array_equal(mem.results[c], disk.results[c], err_msg=c)
+assert mem.figure.axes and mem.space.shape == (3, 2) and len(mem.summary) == 6
+"""
+    p = subprocess.run([sys.executable, "-c", code], env=_env(), cwd=ROOT, capture_output=True)
+    assert p.returncode == 0, p.stderr.decode()[-3000:]
+    for f in ("results.csv", "summary.csv", "config.toml"):
+        assert (out / f).read_bytes() == (reference / f).read_bytes(), f
     assert (out / "heatmap.png").stat().st_size > 0
-    with pytest.raises(jq.ConfigError, match="empty"):
+    cfg, base = load_sweep_config(SMOKE)
+    with pytest.raises(jq.ConfigError, match="empty"):  # checked before anything runs
         js.sweep(cfg, base, out)
 
 
