@@ -26,7 +26,7 @@
 # devices, machines and processes.
 #
 # **Size knob.** `JAXQUAD_FAST=1` (the test suite) uses 2-s rollouts and 8 seeds; the
-# full size is 20-s rollouts, 1024 Monte Carlo seeds per controller, a 5 x 5 λ grid x 32
+# full size is 20-s rollouts, 512 Monte Carlo seeds per controller, a 5 x 5 λ grid x 32
 # seeds and 6 gust amplitudes x 128 seeds per controller. Float32 throughout: no global
 # JAX setting is changed.
 
@@ -45,7 +45,7 @@ from jaxquad.plant import gust_signal
 
 FAST = os.environ.get("JAXQUAD_FAST") == "1"
 T = 2.0 if FAST else 20.0  # s, rollout length
-N_MC = 8 if FAST else 1024  # Monte Carlo seeds per controller
+N_MC = 8 if FAST else 512  # Monte Carlo seeds per controller
 N_ENV = 4 if FAST else 32  # seeds whose trajectories make the envelopes
 LAM = [2.5, 5.0, 10.0] if FAST else [1.25, 2.5, 5.0, 10.0, 20.0]  # lambda_x, lambda_y grid
 N_LAM = 8 if FAST else 32  # seeds per lambda cell
@@ -122,7 +122,8 @@ for ax, label in zip(axes, labels, strict=True):
     ax.set(xlabel=f"{label}, [{T / 2:g}, {T:g}] s", ylabel="fraction of seeds")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-fig.suptitle(f"{N_MC} seeds of the disturbance family per controller (healthy runs)")
+div = ", ".join(f"{n.upper()} {r['diverged'].sum()}" for n, r in mc.items())
+fig.suptitle(f"{N_MC} seeds of the disturbance family per controller; diverged: {div}")
 fig.tight_layout()
 
 # %% [markdown]
@@ -173,7 +174,8 @@ for row, (name, res) in zip(axes, mc.items(), strict=True):
     row[0].plot(tw["t"][0], 1e3 * med, "k", lw=1.5, label="median seed")
     for k, seed in enumerate(worst):
         e = np.hypot(tw["e"][k, :, 4], tw["e"][k, :, 5])
-        row[0].plot(tw["t"][k], 1e3 * e, lw=1, label=f"seed {seed}")
+        gone = " (diverged: frozen)" if res["diverged"][res["seed"] == seed].any() else ""
+        row[0].plot(tw["t"][k], 1e3 * e, lw=1, label=f"seed {seed}{gone}")
         sc = jq.family.sample_scenario(jax.random.key(int(seed)), base, family)
         D = jax.vmap(lambda s, sc=sc: gust_signal(sc.disturbance, s))(tw["t"][k])
         row[1].plot(tw["t"][k], D, lw=1, label=f"seed {seed}")
@@ -215,10 +217,11 @@ n = len(LAM)
 z = summ[f"rmse_x@{steady}:mean"].reshape(n, n)  # gain sets: lam_x outermost
 div = summ["diverged_frac"].reshape(n, n)
 fig, ax = plt.subplots(figsize=(6, 4.8))
-im = ax.imshow(np.log10(1e3 * np.where(np.isfinite(z), z, np.nan)), origin="lower", cmap="viridis")
+cmap = plt.get_cmap("viridis").with_extremes(bad="0.55")  # grey: every seed diverged
+im = ax.imshow(np.log10(1e3 * np.where(np.isfinite(z), z, np.nan)), origin="lower", cmap=cmap)
 fig.colorbar(im, ax=ax, label=f"log10 mean RMS $e_x$ (mm), [{T / 2:g}, {T:g}] s")
 for (i, j), d in np.ndenumerate(div):
-    txt = f"{1e3 * z[i, j]:.3g}" if np.isfinite(z[i, j]) else "-"
+    txt = f"{1e3 * z[i, j]:.3g}" if np.isfinite(z[i, j]) else "all"
     if d > 0:
         txt += f"\n{d:.0%} div"
     ax.text(
