@@ -38,6 +38,7 @@ import os
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.ticker import NullFormatter
 
 import jaxquad as jq
 import jaxquad.tune as jt
@@ -175,7 +176,7 @@ for ax, (name, out) in zip(axes, outcomes.items(), strict=True):
     ax.set_xticks(range(6), jq.AXES)
     ax.set_yticks(range(len(fields)), fields)
     ax.set_title(f"{name.upper()}: tuned / Table 2")
-fig.colorbar(im, ax=axes, label="log2(tuned / Table 2)")
+cbar = fig.colorbar(im, ax=axes, label="log2(tuned / Table 2)")
 
 # %% [markdown]
 # ## Tuned vs Table 2 on held-out seeds
@@ -239,6 +240,7 @@ for name, out in outcomes.items():
         )
 t0, t1 = outcomes["ptcm"].heldout["window"]
 ax.set_xscale("log")
+ax.xaxis.set_minor_formatter(NullFormatter())
 ax.set(
     xlabel=f"position RMS over [{t0:g}, {t1:g}] s (mm)",
     ylabel="fraction of seeds",
@@ -249,13 +251,17 @@ ax.legend()
 fig.tight_layout()
 
 # %% [markdown]
-# What to expect at full size: docs/tuning.md measured a 15 % held-out improvement of
-# PTCM's position RMS for the same 30 log-gains (40 iterations), at the cost of busier
-# attitude inputs (u2, u3) because the chattering weight `rho_c` was small. Tuning is no
-# guarantee: starts can leave the stable region, which is why the result is the best
-# *validated* iterate and why the held-out seeds are separate. Things to try: a larger
-# `rho_c`, more seeds per iteration, longer training rollouts, other optimizers
-# (`optimizer.name`), or `method = "random"`, the random-search baseline at equal cost.
+# What the full-size run gave (2-core CPU, float32, the configuration above): CMTC's
+# held-out position RMS improved by 92 % [91 %, 93 %], from 20-80 mm to 2-10 mm, better
+# than PTCM's, but its u2, u3 chattering grew 33x and 24x: with a small chattering weight
+# `rho_c` the tuner buys tracking with busy inputs. PTCM did not improve (-2.5 %
+# [-7.5 %, 2.2 %]): its starts left the stable region after about ten iterations, the
+# training loss jumped to the divergence penalty, and validation kept an early iterate
+# (docs/tuning.md measured +15 % with 40 iterations and another schedule). Tuning is no
+# guarantee, which is why the result is the best *validated* iterate and the held-out
+# seeds are separate. Things to try: a larger `rho_c`, smaller learning rates for PTCM,
+# more seeds per iteration, longer training rollouts, or `method = "random"`, the
+# random-search baseline at equal cost.
 #
 # From the command line, the same with checkpoints, resume and all the outputs:
 #
