@@ -289,10 +289,11 @@ for name in ("ptcm", "cmtc"):
 # %% [markdown]
 # At full size (measured with 1024 seeds, 2-core CPU): PTCM's steady position RMS is
 # 5-18 mm on every seed and none diverges; CMTC's spans 13-200 mm with about 0.2 %
-# divergences, and its u2 chatters about 5x more, u3 about 2x. PTCM diverges on most seeds once λ_x
-# reaches 10 or λ_y 20 (Table 2: 5, 5), so its slopes are near the edge of the stable
-# region. Under stronger gusts CMTC breaks first: about 2 % of the seeds diverge at 2.3x
-# the gust amplitudes, 18 % at 3.5x, 57 % at 5.3x and 95 % at 8x, while PTCM stays at
+# divergences, and its u2 chatters about 5x more, u3 about 2x. PTCM diverges on most
+# seeds once λ_x reaches 10 or λ_y 20 (Table 2: 5, 5), so its slopes are near the edge of
+# the stable region. Under stronger gusts CMTC breaks first: about 2 % of the seeds
+# diverge at 2.3x the gust amplitudes, 18 % at 3.5x, 57 % at 5.3x and 95 % at 8x, while
+# PTCM stays at
 # 1 % or less up to 8x.
 
 # %% [markdown]
