@@ -293,8 +293,7 @@ for name in ("ptcm", "cmtc"):
 # seeds once λ_x reaches 10 or λ_y 20 (Table 2: 5, 5), so its slopes are near the edge of
 # the stable region. Under stronger gusts CMTC breaks first: about 2 % of the seeds
 # diverge at 2.3x the gust amplitudes, 18 % at 3.5x, 57 % at 5.3x and 95 % at 8x, while
-# PTCM stays at
-# 1 % or less up to 8x.
+# PTCM stays at 1 % or less up to 8x.
 
 # %% [markdown]
 # ## Scaling it out
