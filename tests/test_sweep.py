@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import jaxquad as jq
 from jaxquad.batch.table import read_csv
 from jaxquad.cli import main
 from jaxquad.sweep import load_sweep_config, parse_sweep_config, points
@@ -259,6 +260,34 @@ def test_smoke_outputs(reference):
     m = res["rmse_x@0.05-0.1"].reshape(6, 2)
     np.testing.assert_allclose(summ["rmse_x@0.05-0.1:mean"], m.mean(1), rtol=1e-7)
     assert cfg.chunk == 2
+
+
+def test_library_sweep_equals_the_command(reference, tmp_path):
+    """jaxquad.sweep.sweep, in a user's process (x64 off, like the command): with out the
+    command's directory, results.csv byte for byte; with out=None the same table in memory
+    and nothing left on disk."""
+    import jaxquad.sweep as js
+
+    out = tmp_path / "lib"
+    code = f"""
+import tempfile, pathlib, numpy as np, jaxquad.sweep as js
+cfg, base = js.load_sweep_config({str(SMOKE)!r})
+before = set(pathlib.Path(tempfile.gettempdir()).glob("jaxquad-sweep-*"))
+mem = js.sweep(cfg, base)
+assert set(pathlib.Path(tempfile.gettempdir()).glob("jaxquad-sweep-*")) == before
+disk = js.sweep(cfg, base, {str(out)!r})
+for c in mem.results.columns:
+    np.testing.assert_array_equal(mem.results[c], disk.results[c], err_msg=c)
+assert mem.figure.axes and mem.space.shape == (3, 2) and len(mem.summary) == 6
+"""
+    p = subprocess.run([sys.executable, "-c", code], env=_env(), cwd=ROOT, capture_output=True)
+    assert p.returncode == 0, p.stderr.decode()[-3000:]
+    for f in ("results.csv", "summary.csv", "config.toml"):
+        assert (out / f).read_bytes() == (reference / f).read_bytes(), f
+    assert (out / "heatmap.png").stat().st_size > 0
+    cfg, base = load_sweep_config(SMOKE)
+    with pytest.raises(jq.ConfigError, match="empty"):  # checked before anything runs
+        js.sweep(cfg, base, out)
 
 
 def test_nonempty_dir_needs_resume_or_force(reference, tmp_path, capsys):
