@@ -27,9 +27,9 @@
 #
 # **Size knob.** `JAXQUAD_FAST=1` (the test suite) runs 3 iterations on 0.3-s rollouts
 # with a handful of seeds: it checks that the notebook runs, the numbers mean nothing. The
-# full size (25 iterations, 4 starts, 4-s training rollouts, 32 held-out seeds of 80 s)
-# takes several minutes per controller on a 2-core machine, most of it compiling the
-# gradient of the closed loop once.
+# full size (a 31-set random search, then 12 Adam iterations of 3 starts on 10-s training
+# rollouts, 32 held-out seeds of 80 s) takes several minutes per controller on a 2-core
+# machine, a good part of it compiling the gradient of the closed loop once.
 #
 # Everything is float32 (the tuner's default): no global JAX setting is changed.
 
@@ -54,8 +54,10 @@ FAST = os.environ.get("JAXQUAD_FAST") == "1"
 # * `variables`: the gain fields to tune, all six axes or a list of them. Decision
 #   variables are the log-gains, so gains stay positive.
 # * `starts`: several starts are tuned at once, start 0 from Table 2, the others from
-#   randomly perturbed gains, with their own learning rates; each iteration is one
-#   compiled `value_and_grad` over starts x seeds.
+#   randomly perturbed gains (`init = "perturb"`) or from the best sets of a random search
+#   (`init = "random"`, the full-size setting: gradient steps alone move slowly on this
+#   landscape, random search finds good basins, the gradient refines them), each with its
+#   own learning rate; each iteration is one compiled `value_and_grad` over starts x seeds.
 # * `train`: each iteration draws fresh seeds of the disturbance family (gusts,
 #   turbulence, mass and inertia variations) and rolls out `duration` seconds; the loss is
 #   the weighted mean-square error over `window` plus an input-increment penalty
@@ -74,18 +76,19 @@ if FAST:
         validation={"seeds": 2, "every": 2},
         heldout={"seeds": 4, "duration": 0.5, "window": [0.2, 0.5], "chunk": 4},
     )
-else:
+else:  # the recipe of sweeps/tune_lambda_gamma.toml on a smaller budget (10-s rollouts)
     size = dict(
-        starts={"count": 4, "perturb": [0.5, 2.0], "learning_rates": [0.05, 0.1]},
-        optimizer={"iterations": 25, "learning_rate": 0.05, "schedule": "cosine", "decay": 0.2},
-        train={"duration": 4.0, "window": [2.0, 4.0], "seeds": 4},
-        validation={"seeds": 8, "every": 5},
+        starts={"count": 3, "init": "random", "learning_rates": [0.04, 0.04, 0.08]},
+        random={"samples": 31, "box": [0.25, 4.0], "chunk": 16},
+        optimizer={"iterations": 12, "learning_rate": 0.06, "schedule": "cosine", "decay": 0.2},
+        train={"duration": 10.0, "window": [5.0, 10.0], "seeds": 8},
+        validation={"seeds": 8, "every": 4},
         heldout={"seeds": 32, "duration": 80.0, "window": [10.0, 80.0], "chunk": 16},
     )
 common = dict(
     dtype="float32",
     seed=0,
-    loss={"q": [1.0, 0.1, 0.1, 0.1, 1.0, 1.0], "rho_c": [0.0, 1e-2, 1e-2, 1e-2], "rho_d": 1.0},
+    loss={"q": [1.0, 0.1, 0.1, 0.1, 1.0, 1.0], "rho_c": [0.0, 300.0, 300.0, 300.0], "rho_d": 1.0},
     **size,
 )
 ptcm_cfg = jt.parse_tune_config(
@@ -131,7 +134,7 @@ for name, cfg in (("ptcm", ptcm_cfg), ("cmtc", cmtc_cfg)):
 # `result.columns` / `result.rows` are the history (`history.csv` of the command line):
 # per iteration, the loss terms of the best start on that iteration's training seeds, the
 # validation loss, and the gains of that start. The right panel shows each gain relative to
-# its value at iteration 0.
+# Table 2 (a jump: another start became the best on validation).
 
 # %%
 fig, axes = plt.subplots(2, 2, figsize=(12, 7))
@@ -149,10 +152,10 @@ for row, (name, out) in zip(axes, outcomes.items(), strict=True):
     fields = list(dict.fromkeys(n.rsplit("_", 1)[0] for n in out.problem.space.names))
     for k, field in enumerate(fields):  # one colour per gain field, one line per axis
         for j, g in enumerate(n for n in out.problem.space.names if n.rsplit("_", 1)[0] == field):
-            y = h[:, col[g]]
-            row[1].plot(it, y / y[0], color=f"C{k}", lw=1, label=field if j == 0 else None)
+            y = h[:, col[g]] / float(getattr(out.base, field)[jq.AXES.index(g.rsplit("_", 1)[1])])
+            row[1].plot(it, y, color=f"C{k}", lw=1, label=field if j == 0 else None)
     row[1].set_yscale("log")
-    row[1].set(xlabel="iteration", ylabel="gain / gain at iteration 0")
+    row[1].set(xlabel="iteration", ylabel="gain / Table 2")
     row[1].set_title(f"{name.upper()}: the tuned gains (one line per axis)")
     row[1].legend(fontsize=8)
 for ax in axes.flat:
@@ -251,17 +254,13 @@ ax.legend()
 fig.tight_layout()
 
 # %% [markdown]
-# What the full-size run gave (2-core CPU, float32, the configuration above): CMTC's
-# held-out position RMS improved by 92 % [91 %, 93 %], from 20-80 mm to 2-10 mm, better
-# than PTCM's, but its u2, u3 chattering grew 33x and 24x: with a small chattering weight
-# `rho_c` the tuner buys tracking with busy inputs. PTCM did not improve (-2.5 %
-# [-7.5 %, 2.2 %]): its starts left the stable region after about ten iterations, the
-# training loss jumped to the divergence penalty, and validation kept an early iterate
-# (docs/tuning.md measured +15 % with 40 iterations and another schedule). Tuning is no
-# guarantee, which is why the result is the best *validated* iterate and the held-out
-# seeds are separate. Things to try: a larger `rho_c`, smaller learning rates for PTCM,
-# more seeds per iteration, longer training rollouts, or `method = "random"`, the
-# random-search baseline at equal cost.
+# Reading the result: the tuner buys tracking with input activity unless the loss says
+# otherwise (`rho_c` on squared input increments, `rho_tv` / `tv_free` on the chattering
+# index itself, a soft constraint). The full recipe, `sweeps/tune_lambda_gamma.toml`
+# (20-s rollouts, 24 iterations, 64 held-out seeds), and what it gives against a random
+# search of the same wall time are in docs/tuning.md, "Measured". Tuning is no guarantee,
+# which is why the result is the best *validated* iterate and the held-out seeds are
+# separate.
 #
 # From the command line, the same with checkpoints, resume and all the outputs:
 #
