@@ -9,6 +9,7 @@ from jaxquad.batch.engine import (
     DEFAULT_LANES,
     cache_info,
     run,
+    trajectory,
 )
 from jaxquad.batch.gains import grid_gains, stack_gains
 from jaxquad.batch.results import BatchResult
@@ -30,4 +31,5 @@ __all__ = [
     "run",
     "stack_gains",
     "to_lanes",
+    "trajectory",
 ]

@@ -55,6 +55,7 @@ from jaxquad.sim.metrics import Metrics
 
 __all__ = [
     "run",
+    "trajectory",
     "BatchResult",
     "Table",
     "read_csv",
@@ -339,6 +340,27 @@ def run(
         env_steps_per_s=steps / run_s,
     )
     return BatchResult(cols, gain_columns, Metrics(**metrics), trajs, info)
+
+
+def trajectory(
+    controller,
+    params,
+    seed: int,
+    *,
+    cfg: SimConfig,
+    family: DisturbanceFamily | None = None,
+    scenario: Scenario | None = None,
+    dtype=jnp.float32,
+) -> dict:
+    """One unbatched decimated re-run (``cfg.decimate > 0``) of ``seed`` with ``params``:
+    what ``run(..., trajectories_for=[(seed, 0)])`` records, without the batch; a dict of
+    numpy arrays (``t``, ``X``, ``u``, ``e``, ``s``, ``phi_d``, ``theta_d``)."""
+    if cfg.decimate <= 0:
+        raise ValueError("trajectory needs cfg.decimate > 0 (the trajectory sampling)")
+    base, family = _resolve_scenario(scenario, family, np.dtype(dtype))
+    params = cast(params, dtype)
+    gains = jax.tree.map(lambda a: np.asarray(a)[None], params.gains)
+    return _trajectory(controller, family, cfg, params, base, gains, int(seed), 0)._asdict()
 
 
 def _trajectory(controller, family, cfg, params, base, gains, seed, j):

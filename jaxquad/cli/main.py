@@ -129,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
     from jaxquad.sweep.cli import add_parser as _sweep_parser
 
     _sweep_parser(sub)
+    from jaxquad.report.cli import add_parser as _report_parser
+
+    _report_parser(sub)
     return p
 
 

@@ -41,6 +41,7 @@ def evaluate_pairs(
     family: DisturbanceFamily | FamilyStructure,
     cfg: SimConfig,
     shared_ranges=None,
+    trajectory: bool = False,
 ):
     """Metrics (P, ...) of P pairs in one rollout of P lanes; pure and differentiable.
 
@@ -52,8 +53,12 @@ def evaluate_pairs(
     :class:`DisturbanceFamily` or, with ``ranges``, just its ``structure``. Per-pair and
     shared ranges of equal values compile to different programs, whose results may differ
     in the last bit (:func:`evaluate` passes per-gain-set ranges, :func:`jaxquad.batch.run`
-    shared ones).
+    shared ones). ``trajectory=True`` (with ``cfg.decimate > 0``) returns ``(metrics,
+    trajectory)``, the decimated :class:`~jaxquad.sim.closed_loop.Trajectory` with leaves
+    (P, T, ...) (XLA drops the fields the caller does not use).
     """
+    if trajectory and cfg.decimate <= 0:
+        raise ValueError("evaluate_pairs: trajectory=True needs cfg.decimate > 0")
     structure = family.structure if isinstance(family, DisturbanceFamily) else family
     dtype = scenario.x0.dtype
     r_axis = None if ranges is None else 0
@@ -74,8 +79,8 @@ def evaluate_pairs(
     else:
         scs, design = to_lanes(scs), to_lanes(designs)
     p = params._replace(gains=to_lanes(gains), design=design)
-    metrics, _ = rollout(controller, p, scs, cfg)
-    return from_lanes(metrics)
+    metrics, traj = rollout(controller, p, scs, cfg)
+    return (from_lanes(metrics), from_lanes(traj)) if trajectory else from_lanes(metrics)
 
 
 @functools.partial(jax.jit, static_argnums=0, static_argnames=("structure", "cfg"))

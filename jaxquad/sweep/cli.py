@@ -82,8 +82,9 @@ def _processes(args) -> tuple[int, int] | None:
     return args.process_id, args.num_processes
 
 
-def check_out(out: Path, text: str | None, resume: bool, force: bool) -> None:
-    """DIR must be new or empty, or hold this very sweep (``--resume``), or ``--force``."""
+def check_out(out: Path, text: str | None, resume: bool, force: bool, what: str = "sweep") -> None:
+    """DIR must be new or empty, or hold this very sweep (``--resume``), or ``--force``
+    (``what``: the kind of job in messages; ``jaxquad report`` shares this check)."""
     import jaxquad as jq
 
     if out.exists() and not out.is_dir():
@@ -94,9 +95,9 @@ def check_out(out: Path, text: str | None, resume: bool, force: bool) -> None:
     if busy and resume:
         cfg_file = out / "config.toml"
         if not cfg_file.exists():
-            raise jq.ConfigError(f"--resume: no config.toml in '{out}' (not a sweep directory)")
+            raise jq.ConfigError(f"--resume: no config.toml in '{out}' (not a {what} directory)")
         if cfg_file.read_text() != text:
-            raise jq.ConfigError(f"--resume: '{cfg_file}' is a different sweep (use --force)")
+            raise jq.ConfigError(f"--resume: '{cfg_file}' is a different {what} (use --force)")
     check_out_dir(out)
 
 

@@ -184,8 +184,9 @@ def _git_revision() -> str | None:
         return None
 
 
-def manifest(cfg, plan, extra: dict) -> dict:
-    """Versions, device, dtype, git revision, the command, sizes and timings."""
+def environment() -> dict:
+    """The command line, jaxquad / jax / numpy / python versions, platform, device, device
+    count, process count and git revision (what a manifest or report records)."""
     import jax
 
     import jaxquad
@@ -201,8 +202,15 @@ def manifest(cfg, plan, extra: dict) -> dict:
         device=getattr(dev, "device_kind", str(dev)),
         n_local_devices=jax.local_device_count(),
         process_count=jax.process_count(),
-        dtype=cfg.sim.dtype,
         git_revision=_git_revision(),
+    )
+
+
+def manifest(cfg, plan, extra: dict) -> dict:
+    """Versions, device, dtype, git revision, the command, sizes and timings."""
+    return dict(
+        **environment(),
+        dtype=cfg.sim.dtype,
         controllers=list(plan.controllers),
         n_points=plan.n_points,
         n_seeds=plan.n_seeds,

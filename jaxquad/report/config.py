@@ -1,0 +1,200 @@
+"""Settings of ``jaxquad report`` (pydantic, ``extra="forbid"``: unknown keys are errors).
+
+A report TOML names the controllers, the seeds, the rollout (``[sim]``, as the sweep's),
+the disturbance family (``[family]``, :class:`~jaxquad.plant.family.DisturbanceFamily`
+overrides), the base (``base_config``: a simulate TOML, ``gains``: a tuner ``gains.toml``,
+``[base]``: inline, merged in that order, as a sweep's) and the presentation
+(``[report]``). ``--config`` also takes a plain simulate TOML: it becomes the base, and its
+``[sim]`` ``dt``, ``duration``, ``dtype``, ``max_position_error`` the rollout's. Flags
+(``--controller``, ``--seeds``, ``--duration``, ``--dtype``, ``--gains``) override the file.
+
+Every problem is a :class:`jaxquad.ConfigError` of one line naming the field or flag and its
+allowed range; :func:`resolved_text` is the config with every default filled in and the
+base inline, the file ``DIR/config.toml`` that ``--resume`` checks and that reruns the
+report on its own.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Annotated, Literal
+
+from pydantic import Field, ValidationError
+
+import jaxquad as jq
+from jaxquad.config import parse_config, read_toml
+from jaxquad.plant.family import check_family
+from jaxquad.sweep.config import _M, Seeds, _merge, base_data
+from jaxquad.sweep.config import Sim as _SweepSim
+from jaxquad.sweep.outputs import to_toml
+
+__all__ = ["ReportConfig", "load_report_config", "resolved_text", "SIMULATE_SECTIONS"]
+
+#: the top-level tables of a simulate TOML (``docs/configuration.md``)
+SIMULATE_SECTIONS = {"sim", "plant", "disturbance", "reference", "ptcm", "cmtc", "design"}
+_SIM_KEYS = ("dt", "duration", "dtype", "max_position_error")
+PosInt = Annotated[int, Field(gt=0)]
+
+
+class Sim(_SweepSim):
+    duration: Annotated[float, Field(gt=0)] = 80.0
+
+
+class Presentation(_M):
+    """``[report]``: trajectory sampling, worst seeds, bootstrap."""
+
+    envelope_hz: Annotated[float, Field(gt=0, le=100)] = 10.0  # error traces of every seed
+    worst: Annotated[int, Field(ge=0, le=10)] = 3  # worst seeds re-simulated per controller
+    worst_hz: Annotated[float, Field(gt=0, le=1000)] = 100.0
+    bootstrap: Annotated[int, Field(ge=100, le=100_000)] = 1000  # resamples
+    ci: Annotated[float, Field(gt=0, lt=1)] = 0.95
+    rng_seed: Annotated[int, Field(ge=0)] = 0
+
+
+class ReportConfig(_M):
+    controllers: Annotated[list[Literal["ptcm", "cmtc"]], Field(min_length=1)] = [
+        "ptcm",
+        "cmtc",
+    ]
+    base_config: str | None = None
+    gains: str | None = None
+    base: dict = {}
+    seeds: PosInt | Seeds = 4096
+    chunk: PosInt = 1024  # seeds per chunk (one chunk file, the unit of --resume)
+    sim: Sim = Sim()
+    family: dict[str, float | int | bool | list[float]] = {}
+    report: Presentation = Presentation()
+
+    def sim_config(self) -> jq.SimConfig:
+        """The Monte Carlo rollout: default windows [0, T] and [10, T] (T > 10), the error
+        traces decimated to ``report.envelope_hz``."""
+        s = self.sim
+        w = None if s.windows is None else tuple(map(tuple, s.windows))
+        return jq.SimConfig(
+            dt=s.dt,
+            duration=s.duration,
+            windows=w,
+            decimate=self.decimation(self.report.envelope_hz),
+            max_position_error=s.max_position_error,
+        )
+
+    def decimation(self, hz: float) -> int:
+        return max(1, round(1.0 / (hz * self.sim.dt)))
+
+    def disturbance_family(self) -> jq.DisturbanceFamily:
+        return jq.DisturbanceFamily.from_mapping(self.family)
+
+    @property
+    def seed_list(self) -> list[int]:
+        return list(range(self.seeds.start, self.seeds.start + self.seeds.count))
+
+
+def _fail(field: str, msg: str):
+    raise jq.ConfigError(f"config field '{field}': {msg}")
+
+
+def _validate(data: dict, root: Path | None) -> tuple[ReportConfig, jq.Config]:
+    try:
+        cfg = ReportConfig.model_validate(data)
+    except ValidationError as err:
+        errs = err.errors()
+        if isinstance(data.get("seeds"), dict):  # int | {start, count}: the table's error
+            errs = [x for x in errs if x["loc"][:2] == ("seeds", "Seeds")] or errs
+        e = errs[0]
+        parts = list(e["loc"])
+        if parts[:1] == ["seeds"]:  # int | {start, count}: drop the union member's name
+            parts = ["seeds", *parts[2:]]
+        loc = "".join(f"[{x}]" if isinstance(x, int) else f".{x}" for x in parts)
+        _fail(loc.lstrip(".") or "(top level)", e["msg"].removeprefix("Value error, "))
+    if isinstance(cfg.seeds, int):
+        cfg.seeds = Seeds(start=0, count=cfg.seeds)
+    if cfg.seeds.start + cfg.seeds.count > 2**31:
+        _fail("seeds", "seeds must stay below 2**31")
+    if len(set(cfg.controllers)) != len(cfg.controllers):
+        _fail("controllers", "repeated controller")
+    if cfg.sim.duration < cfg.sim.dt:
+        _fail("sim.duration", f"must be at least one step (dt = {cfg.sim.dt:g} s)")
+    try:
+        sim = cfg.sim_config()
+    except ValueError as err:
+        _fail("sim.windows", str(err))
+    n = round(sim.duration / sim.dt)
+    for key in ("envelope_hz", "worst_hz"):
+        k = cfg.decimation(getattr(cfg.report, key))
+        if n % k:
+            _fail(f"report.{key}", f"1/({key} dt) = {k} steps must divide the {n} steps")
+    base = base_data(cfg, root)
+    base.pop("sim", None)  # the report's [sim] decides the rollout
+    try:
+        base_cfg = parse_config(base)
+    except jq.ConfigError as err:
+        raise jq.ConfigError(f"base: {err}") from None
+    base_cfg.sim.dtype = cfg.sim.dtype
+    try:
+        check_family(cfg.disturbance_family(), _nominal(base_cfg))
+    except (TypeError, ValueError) as err:
+        _fail("family", str(err).splitlines()[0])
+    return cfg, base_cfg
+
+
+def _nominal(base_cfg: jq.Config):
+    """A stand-in with the base's nominal plant (what :func:`check_family` reads)."""
+    return SimpleNamespace(plant=SimpleNamespace(**base_cfg.plant.model_dump()))
+
+
+def _is_simulate(data: dict) -> bool:
+    """A simulate TOML: only simulate tables, and one besides ``[sim]`` (a file with only a
+    ``[sim]`` table is read as a report TOML)."""
+    return bool(set(data) - {"sim"}) and set(data) <= SIMULATE_SECTIONS
+
+
+def load_report_config(
+    path: str | Path | None = None, overrides: dict | None = None, gains: str | None = None
+) -> tuple[ReportConfig, jq.Config]:
+    """Read ``path`` (a report or simulate TOML, or none: defaults), apply the flag
+    ``overrides`` (``{"controllers": [...], "seeds": 16, "sim.duration": 2.0, ...}``, None
+    values skipped) and the ``--gains`` file; returns the config and its base."""
+    data = read_toml(path, "--config file") if path is not None else {}
+    root = Path(path).parent if path is not None else None
+    if _is_simulate(data):
+        parse_config(data)  # the simulate schema names a bad field (sim.trajectory_hz unused)
+        sim = {k: v for k, v in data.get("sim", {}).items() if k in _SIM_KEYS}
+        data = {"base": {k: v for k, v in data.items() if k != "sim"}, "sim": sim}
+    for dotted, value in (overrides or {}).items():
+        if value is not None:
+            node = data
+            *parents, leaf = dotted.split(".")
+            for p in parents:
+                node = node.setdefault(p, {})
+                if not isinstance(node, dict):
+                    _fail(p, "must be a table")
+            node[leaf] = value
+    if gains is not None:
+        frag = read_toml(gains, "--gains file")
+        extra = set(frag) - {"ptcm", "cmtc"}
+        if extra or not frag:
+            raise jq.ConfigError(
+                f"--gains '{gains}': a tuner gains.toml has only [ptcm] / [cmtc] tables"
+                + (f", got {sorted(extra)}" if extra else ", got none")
+            )
+        try:
+            parse_config(frag)
+        except jq.ConfigError as err:
+            raise jq.ConfigError(f"--gains '{gains}': {err}") from None
+        data["base"] = _merge(data.get("base", {}), frag)
+    return _validate(data, root)
+
+
+def resolved(cfg: ReportConfig, base_cfg: jq.Config) -> dict:
+    """Every default filled in, seeds as ``{start, count}``, the windows, the base inline."""
+    d = cfg.model_dump(exclude={"base_config", "gains", "base"}, exclude_none=True)
+    d["sim"]["windows"] = [list(w) for w in cfg.sim_config().windows]
+    base = parse_config(base_cfg.model_dump()).model_dump(exclude_none=True)
+    base.pop("sim")
+    return {**d, "base": base}
+
+
+def resolved_text(cfg: ReportConfig, base_cfg: jq.Config) -> str:
+    """:func:`resolved` as TOML (``jaxquad report --config DIR/config.toml`` reruns it)."""
+    return "# jaxquad report: resolved configuration\n" + to_toml(resolved(cfg, base_cfg))

@@ -1,0 +1,137 @@
+"""Figures of ``jaxquad report`` as :class:`matplotlib.figure.Figure` objects (no pyplot, no
+backend selected), rendered to PNG bytes by :func:`png`.
+
+* :func:`ecdf_figure` -- empirical CDFs over the healthy seeds of the key metrics of one
+  window, every controller overlaid;
+* :func:`envelope_figure` -- the tracking errors over time: median and 5-95 % band over the
+  healthy seeds (the error traces every seed records at ``report.envelope_hz``);
+* :func:`worst_figure` -- one controller's worst seeds re-simulated: position errors and the
+  disturbance realisation d1..d6 (Section 5) along each trajectory.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.ticker import NullFormatter
+
+from jaxquad.batch.results import column_name
+
+__all__ = ["COLORS", "ECDF_METRICS", "png", "ecdf_figure", "envelope_figure", "worst_figure"]
+
+COLORS = {"ptcm": "tab:blue", "cmtc": "tab:red"}
+#: (metric, label, unit) panels of the ECDF figure
+ECDF_METRICS = (
+    ("rmse", "x", "RMS $e_x$", "m"),
+    ("rmse", "y", "RMS $e_y$", "m"),
+    ("rmse", "z", "RMS $e_z$", "m"),
+    ("max_abs", "x", "max $|e_x|$", "m"),
+    ("max_abs", "y", "max $|e_y|$", "m"),
+    ("max_abs", "z", "max $|e_z|$", "m"),
+    ("chattering", "u2", "chattering $u_2$", "N m/s"),
+    ("chattering", "u3", "chattering $u_3$", "N m/s"),
+    ("effort", "u1", r"effort $\int u_1^2 dt$", "N$^2$ s"),
+)
+_POS = ((4, "x", "m"), (5, "y", "m"), (0, "z", "m"))
+_ATT = ((1, r"\phi", "rad"), (2, r"\theta", "rad"), (3, r"\psi", "rad"))
+
+
+def png(fig: Figure, dpi: int = 100) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
+
+
+def ecdf_figure(columns: dict[str, dict[str, np.ndarray]], window) -> Figure:
+    """``columns[controller][column_name]``: per-seed values of the healthy seeds."""
+    fig = Figure(figsize=(11, 8.2), layout="constrained")
+    axes = fig.subplots(3, 3).ravel()
+    for ax, (metric, label, title, unit) in zip(axes, ECDF_METRICS, strict=True):
+        col = column_name(metric, window, label)
+        positive = True
+        for name, cols in columns.items():
+            v = np.sort(np.asarray(cols[col], np.float64))
+            if v.size == 0:
+                continue
+            positive &= bool(v[0] > 0)
+            y = np.arange(1, v.size + 1) / v.size
+            ax.step(v, y, where="post", color=COLORS.get(name), label=f"{name.upper()}")
+        if positive:
+            ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set(xlabel=f"{title} ({unit})", ylabel="fraction of seeds", ylim=(0, 1.02))
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend(fontsize=8, loc="lower right")
+    fig.suptitle(f"ECDFs over the healthy seeds, window [{window[0]:g}, {window[1]:g}] s")
+    return fig
+
+
+def _focus(ax, t, lo, hi, t_min=1.0):
+    """Scale y to the band after the start-up transient (noted on the axes)."""
+    t_min = min(t_min, t[-1] / 2)
+    m = t >= t_min
+    a, b = np.nanmin(lo[m]), np.nanmax(hi[m])
+    pad = 0.1 * (b - a) + 1e-12
+    if np.nanmin(lo) < a - pad or np.nanmax(hi) > b + pad:
+        ax.set_ylim(a - pad, b + pad)
+        ax.text(0.01, 0.92, f"t < {t_min:g} s transient clipped", transform=ax.transAxes,
+                fontsize=7, color="0.4")  # fmt: skip
+
+
+def envelope_figure(env: dict, kind: str) -> Figure:
+    """``env[controller] = (t, q05, q50, q95)`` with q* (T, 6); ``kind`` position/attitude."""
+    rows = _POS if kind == "position" else _ATT
+    fig = Figure(figsize=(9, 7), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    for ax, (i, sym, unit) in zip(axes, rows, strict=True):
+        los, his = [], []
+        for name, (t, q05, q50, q95) in env.items():
+            c = COLORS.get(name)
+            ax.fill_between(t, q05[:, i], q95[:, i], color=c, alpha=0.25, lw=0)
+            ax.plot(t, q50[:, i], color=c, lw=1.0, label=f"{name.upper()} median, 5-95 %")
+            los.append(q05[:, i])
+            his.append(q95[:, i])
+        if los:
+            _focus(ax, t, np.min(los, 0), np.max(his, 0))
+        ax.set_ylabel(f"$e_{{{sym}}}$ ({unit})")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(f"{kind} tracking errors over the seeds: median and 5-95 % band")
+    return fig
+
+
+def worst_figure(name: str, runs: dict, rms: list[float]) -> Figure:
+    """The re-simulated worst seeds of ``name`` (``montecarlo.worst_runs``): position errors
+    (left) and the disturbances d1..d6 of the realisation (right), one row per seed."""
+    k = len(runs["seeds"])
+    fig = Figure(figsize=(11, 2.6 * k + 0.8), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(k, 2, sharex=True))
+    t = runs["t"]
+    for r, seed in enumerate(runs["seeds"]):
+        ax, bx = axes[r]
+        e = runs["e"][r]
+        for i, sym, _ in _POS:
+            ax.plot(t, e[:, i], lw=0.8, label=f"$e_{sym}$")
+        lo, hi = e[:, [0, 4, 5]].min(1), e[:, [0, 4, 5]].max(1)
+        _focus(ax, t, lo, hi)
+        div = bool(runs["metrics"]["diverged"][r])
+        t_div = float(runs["metrics"]["t_diverged"][r])
+        note = f", diverged at {t_div:.3g} s" if div else ""
+        ax.set_title(f"seed {seed}: position RMS {rms[r]:.3g} m{note}", fontsize=9)
+        ax.set_ylabel("error (m)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=3, loc="best")
+        for j in range(6):
+            bx.plot(t, runs["d"][r][:, j], lw=0.8, label=f"$d_{j + 1}$")
+        bx.set_title(f"seed {seed}: disturbance realisation (mass {runs['m'][r].min():.2f}-"
+                     f"{runs['m'][r].max():.2f} kg)", fontsize=9)  # fmt: skip
+        bx.set_ylabel("d")
+        bx.grid(alpha=0.3)
+        bx.legend(fontsize=7, ncol=3, loc="best")
+    axes[-1, 0].set_xlabel("t (s)")
+    axes[-1, 1].set_xlabel("t (s)")
+    fig.suptitle(f"{name.upper()}: the {k} worst seeds, re-simulated")
+    return fig

@@ -1,0 +1,214 @@
+"""The Monte Carlo of ``jaxquad report``: every seed of the disturbance family, in chunks
+written atomically (the unit of ``--resume``), then the worst seeds re-simulated.
+
+A chunk is ``chunk`` consecutive seeds of one controller (chunk ``c`` is controller
+``c // per_controller``; the last chunk of a controller is padded with copies of its last
+seed, so every chunk has one shape and one compiled program, and the padding is dropped).
+One chunk is one call of the public batched evaluation
+(:func:`~jaxquad.sim.batched.evaluate_pairs`): all its seeds as the lanes of *one* rollout,
+the family's numbers compiled in as constants (as :func:`jaxquad.batch.run` does), which
+returns the in-scan metrics over the windows and the tracking errors ``e`` (6 axes)
+decimated to ``report.envelope_hz`` -- the only trajectory kept of every seed (the rest of
+the decimated record is dropped by XLA). Chunks go round-robin to ``jax.devices()`` (one
+single-device program per device, compiled in parallel: ``jaxquad.batch``'s
+``_executables``), one in flight per device. No operation mixes lanes, so a seed's numbers
+do not depend on the chunk it ran in: resuming, or another chunk size, gives the same
+numbers bit for bit (tested).
+
+Files: ``DIR/chunks/chunk_<c>.npz`` (``m_<metric>``, ``e``, ``seeds``, ``controller``,
+``fingerprint``), via :func:`jaxquad.sweep.outputs.atomic_write`.
+``JAXQUAD_REPORT_CHUNK_PAUSE`` (seconds) sleeps after every chunk write (a test hook).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import sys
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+import jaxquad as jq
+from jaxquad.batch.engine import _avals, _executables
+from jaxquad.plant.disturbance import disturbances, true_params
+from jaxquad.plant.family import sample_scenario
+from jaxquad.sim.batched import evaluate_pairs
+from jaxquad.sweep.outputs import atomic_write
+from jaxquad.sweep.run import chunk_path, read_chunk
+
+__all__ = ["Plan", "plan", "run_chunks", "collect", "worst_runs", "position_rms"]
+
+
+class Plan(NamedTuple):
+    controllers: tuple[str, ...]
+    seeds: np.ndarray  # (S,) int32
+    chunk: int  # seeds per chunk
+
+    @property
+    def per_controller(self) -> int:
+        return -(-len(self.seeds) // self.chunk)
+
+    @property
+    def n_chunks(self) -> int:
+        return len(self.controllers) * self.per_controller
+
+    def chunk_seeds(self, c: int) -> tuple[str, np.ndarray]:
+        """Controller and (unpadded) seeds of chunk ``c``."""
+        k, i = divmod(c, self.per_controller)
+        return self.controllers[k], self.seeds[i * self.chunk : (i + 1) * self.chunk]
+
+
+def plan(cfg) -> Plan:
+    seeds = np.asarray(cfg.seed_list, np.int32)
+    return Plan(tuple(cfg.controllers), seeds, min(cfg.chunk, len(seeds)))
+
+
+def _program(controller, family, sim, fields: tuple[str, ...]):
+    """Metrics and the trajectory ``fields`` of a batch of seeds (every lane the base
+    gains): one rollout in the lanes layout."""
+
+    def fn(seeds, params, base):
+        n = seeds.shape[0]
+        gains = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *a.shape)), params.gains)
+        m, traj = evaluate_pairs(
+            controller, params, base, seeds, gains, family=family, cfg=sim, trajectory=True
+        )
+        return m, {f: traj[f] for f in fields}
+
+    return jax.jit(fn)
+
+
+def _write(out: Path, c: int, name: str, seeds, m, e, fingerprint: str) -> None:
+    data = {f"m_{k}": v[: len(seeds)] for k, v in m._asdict().items()}
+    data.update(e=e[: len(seeds)], seeds=seeds, controller=np.asarray(name))
+    data["fingerprint"] = np.asarray(fingerprint)
+    buf = io.BytesIO()
+    np.savez(buf, **data)
+    atomic_write(chunk_path(out, c), buf.getvalue())
+
+
+def run_chunks(cfg, base_cfg, out: Path, fingerprint: str, progress: bool = True) -> dict:
+    """Run the chunks with no file in ``out/chunks`` yet; returns timings (``compile_s``,
+    ``run_s``, ``env_steps``, ``env_steps_per_s``, ``chunks_run``, ``chunks_skipped``)."""
+    p, sim, family = plan(cfg), cfg.sim_config(), cfg.disturbance_family()
+    todo = [c for c in range(p.n_chunks) if not chunk_path(out, c).exists()]
+    (Path(out) / "chunks").mkdir(parents=True, exist_ok=True)
+    devs = jax.devices()
+    stats = dict(compile_s=0.0, run_s=0.0, env_steps=0, chunks_run=0)
+    stats["chunks_skipped"] = p.n_chunks - len(todo)
+    exes, fixed = {}, {}
+    for name in dict.fromkeys(p.chunk_seeds(c)[0] for c in todo):  # compile before the clock
+        ctrl, params, scenario = jq.make(name, config=base_cfg)
+        fixed[name] = {d: jax.device_put((params, scenario), d) for d in devs}
+        pad = jax.device_put(np.zeros(p.chunk, np.int32), devs[0])
+        args = {d: (jax.device_put(pad, d), *fixed[name][d]) for d in devs}
+        key = ("report", ctrl, family, sim, _avals(*args[devs[0]]))
+        fns, t = _executables(key, lambda c=ctrl: _program(c, family, sim, ("e",)), args)
+        exes[name] = dict(zip(devs, fns, strict=True))
+        stats["compile_s"] += t
+    runs = sum(len(p.chunk_seeds(c)[1]) for c in todo)
+    bar = tqdm(total=runs, unit="run", desc="report", file=sys.stderr, disable=not progress)
+    pending, start = [], time.perf_counter()
+
+    def collect():
+        c, name, seeds, (m, traj) = pending.pop(0)
+        m, e = jax.tree.map(np.asarray, m), np.asarray(traj["e"])
+        _write(out, c, name, seeds, m, e, fingerprint)
+        stats["env_steps"] += len(seeds) * sim.n_steps
+        stats["chunks_run"] += 1
+        stats["run_s"] = time.perf_counter() - start
+        bar.update(len(seeds))
+        bar.set_postfix_str(f"{stats['env_steps'] / stats['run_s']:.3g} env-steps/s", False)
+        pause = float(os.environ.get("JAXQUAD_REPORT_CHUNK_PAUSE", "0") or 0)
+        if pause:
+            time.sleep(pause)
+
+    for j, c in enumerate(todo):
+        name, seeds = p.chunk_seeds(c)
+        d = devs[j % len(devs)]
+        padded = np.concatenate([seeds, np.full(p.chunk - len(seeds), seeds[-1], np.int32)])
+        args = (jax.device_put(padded, d), *fixed[name][d])
+        pending.append((c, name, seeds, exes[name][d](*args)))
+        if len(pending) >= len(devs):
+            collect()
+    while pending:
+        collect()
+    bar.close()
+    stats["env_steps_per_s"] = stats["env_steps"] / stats["run_s"] if stats["run_s"] else None
+    return stats
+
+
+def collect(cfg, out: Path) -> dict:
+    """The chunk files as ``{controller: {"seeds": (S,), "metrics": {name: (S, ...)},
+    "e": (S, T, 6), "t": (T,)}}`` in seed order."""
+    p, sim = plan(cfg), cfg.sim_config()
+    res = {}
+    for k, name in enumerate(p.controllers):
+        parts = [
+            read_chunk(chunk_path(out, k * p.per_controller + i)) for i in range(p.per_controller)
+        ]
+        cat = lambda key, parts=parts: np.concatenate([z[key] for z in parts])  # noqa: E731
+        metrics = {f[2:]: cat(f) for f in parts[0] if f.startswith("m_")}
+        e = cat("e")
+        res[name] = dict(
+            seeds=cat("seeds").astype(np.int64),
+            metrics=metrics,
+            e=e,
+            t=np.arange(e.shape[1]) * sim.decimate * sim.dt,
+        )
+    return res
+
+
+def position_rms(metrics: dict) -> np.ndarray:
+    """``sqrt(ms_z + ms_x + ms_y)`` per seed and window (S, W): the 3-D position RMS."""
+    ms = metrics["ms"]
+    return np.sqrt(ms[..., 0] + ms[..., 4] + ms[..., 5])
+
+
+def worst_seeds(res: dict, k: int) -> list[int]:
+    """The ``k`` worst seeds of one controller: diverged first (earliest first), then the
+    largest position RMS over the last window."""
+    m = res["metrics"]
+    rms = position_rms(m)[:, -1]
+    order = np.lexsort((-rms, np.where(m["diverged"], m["t_diverged"], np.inf)))
+    return [int(res["seeds"][i]) for i in order[:k]]
+
+
+def worst_runs(cfg, base_cfg, name: str, seeds: list[int]) -> dict:
+    """Re-simulate ``seeds`` of controller ``name`` (one batch) at ``report.worst_hz``:
+    ``t`` (T,), ``X`` (k, T, 12), ``u`` (k, T, 4), ``e`` (k, T, 6), the reference position,
+    the disturbance realisation ``d`` (k, T, 6) (d1..d6 of Section 5 along the trajectory)
+    and the true mass ``m`` (k, T), and the re-run metrics."""
+    if not seeds:
+        return {}
+    family = cfg.disturbance_family()
+    sim = cfg.sim_config()._replace(decimate=cfg.decimation(cfg.report.worst_hz))
+    ctrl, params, scenario = jq.make(name, config=base_cfg)
+    fn = _program(ctrl, family, sim, ("t", "X", "u", "e"))
+    s = np.asarray(seeds, np.int32)
+    m, traj = jax.tree.map(np.asarray, fn(s, params, scenario))
+    t = traj["t"]
+
+    def realisation(seed, X):
+        sc = sample_scenario(jax.random.key(seed), scenario, family)
+        d = jax.vmap(lambda ti, xi: disturbances(sc.disturbance, ti, xi))(t, X)
+        mass = jax.vmap(lambda ti: true_params(sc.plant, sc.variation, ti).m)(t)
+        return d, mass
+
+    d, mass = jax.jit(jax.vmap(realisation))(s, traj["X"].astype(t.dtype))
+    return dict(
+        seeds=list(seeds),
+        t=t,
+        X=traj["X"],
+        u=traj["u"],
+        e=traj["e"],
+        d=np.asarray(d),
+        m=np.asarray(mass),
+        metrics=m._asdict(),
+    )

@@ -1,0 +1,118 @@
+"""The library side of ``jaxquad report``: prepare DIR, run the missing chunks, then write
+``report.json``, ``report.html``, the PNGs and ``config.toml`` (each atomically).
+
+Files in DIR: ``report.html`` (self-contained), ``report.json`` (every number of the page;
+``run`` holds what differs between two runs of one report: timings, date, resumed chunks),
+``ecdf_<window>.png``, ``envelope_position.png``, ``envelope_attitude.png``,
+``worst_<controller>.png``, ``config.toml`` (the resolved config: ``jaxquad report --config
+DIR/config.toml`` reruns it), ``chunks/`` (what ``--resume`` reads).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+import jaxquad as jq
+from jaxquad.batch.results import window_label
+from jaxquad.report import build, figures_mc, html, montecarlo
+from jaxquad.sweep.outputs import atomic_write, environment
+
+__all__ = ["OWNED", "prepare", "figures", "write", "run"]
+
+#: files a report owns in DIR besides ``chunks/`` (``--force`` removes these, nothing else)
+OWNED = ("report.html", "report.json", "config.toml", "envelope_position.png",
+         "envelope_attitude.png")  # fmt: skip
+OWNED_GLOBS = ("ecdf_*.png", "worst_*.png")
+
+
+def prepare(out: Path, text: str, force: bool) -> None:
+    """Create DIR (and ``chunks/``), drop a previous report's files with ``force``, write
+    the resolved ``config.toml``."""
+    out.mkdir(parents=True, exist_ok=True)
+    if force:
+        for f in [*(out / n for n in OWNED), *(f for g in OWNED_GLOBS for f in out.glob(g))]:
+            f.unlink(missing_ok=True)
+        for f in (out / "chunks").glob("*.npz") if (out / "chunks").exists() else ():
+            f.unlink()
+    (out / "chunks").mkdir(exist_ok=True)
+    atomic_write(out / "config.toml", text)
+
+
+def figures(cfg, results: dict, worst: dict) -> dict[str, tuple[bytes, str]]:
+    """``{file stem: (png, caption)}`` in display order."""
+    sim = cfg.sim_config()
+    out = {}
+    healthy = {}
+    for n, r in results.items():
+        ok = ~np.asarray(r["metrics"]["diverged"], bool)
+        healthy[n] = {c: v[ok] for c, v in build.per_seed(r["metrics"], sim.windows).items()}
+    for win in sim.windows:
+        lab = window_label(win)
+        fig = figures_mc.ecdf_figure(healthy, win)
+        out[f"ecdf_{lab}"] = (
+            figures_mc.png(fig),
+            f"Empirical CDFs of the key metrics over [{lab.replace('-', ', ')}] s, healthy "
+            "seeds; log x-axis where every value is > 0.",
+        )
+    env = {n: build.envelopes(r) for n, r in results.items()}
+    hz = cfg.report.envelope_hz
+    for kind in ("position", "attitude"):
+        fig = figures_mc.envelope_figure(env, kind)
+        out[f"envelope_{kind}"] = (
+            figures_mc.png(fig),
+            f"{kind.capitalize()} errors e = X_d - X over time: median and 5-95 % band over every "
+            f"healthy seed, traces recorded in the Monte Carlo itself at {hz:g} Hz.",
+        )
+    for name, runs in worst.items():
+        if runs:
+            rms = [w["rmse_pos"] for w in build.worst_list(results[name], cfg.report.worst)]
+            fig = figures_mc.worst_figure(name, runs, rms)
+            out[f"worst_{name}"] = (
+                figures_mc.png(fig),
+                f"{name.upper()}: the {len(runs['seeds'])} worst seeds (diverged first, then by "
+                f"position RMS over the last window), re-simulated at {cfg.report.worst_hz:g} Hz: "
+                "position errors and the disturbance realisation d1..d6 along the trajectory.",
+            )
+    return out
+
+
+def write(out: Path, report: dict, images: dict) -> list[str]:
+    for stem, (png, _) in images.items():
+        atomic_write(out / f"{stem}.png", png)
+    atomic_write(out / "report.json", json.dumps(report, indent=1, allow_nan=False) + "\n")
+    atomic_write(out / "report.html", html.render(report, images))
+    return [*(f"{s}.png" for s in images), "report.json", "report.html"]
+
+
+def run(
+    cfg, base_cfg, out: Path, text: str, fingerprint: str, progress: bool = True
+) -> tuple[list[str], dict]:
+    """Run the missing chunks and write every output; returns the files and the timings."""
+    t0 = time.perf_counter()
+    stats = montecarlo.run_chunks(cfg, base_cfg, out, fingerprint, progress)
+    results = montecarlo.collect(cfg, out)
+    t1 = time.perf_counter()
+    worst = {
+        n: montecarlo.worst_runs(cfg, base_cfg, n, montecarlo.worst_seeds(r, cfg.report.worst))
+        for n, r in results.items()
+    }
+    t2 = time.perf_counter()
+    params = {n: jq.make(n, config=base_cfg)[1] for n in results}
+    env = environment()
+    timing = dict(
+        command=env.pop("command"),
+        created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        **stats,
+        worst_resim_s=t2 - t1,
+    )
+    report = build.report_dict(cfg, base_cfg, results, params, env, timing, text)
+    images = figures(cfg, results, worst)
+    timing["report_s"] = time.perf_counter() - t2
+    timing["total_s"] = time.perf_counter() - t0
+    report["run"] = timing
+    return write(out, report, images), timing

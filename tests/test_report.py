@@ -1,0 +1,332 @@
+"""``jaxquad report``: bad input exits 2 with nothing written (a corpus of flags and
+configs), the statistics against independent references (brute-force bootstrap, closed-form
+Wilson), and on a tiny report (8 seeds x 1 s, one compiled program per controller): the HTML
+parses, embeds its PNGs and shows the numbers of ``report.json``; a seed's numbers do not
+depend on the chunk size; ``kill -9`` + ``--resume`` gives the same report bit for bit.
+
+Runs are subprocesses on one XLA device sharing a persistent JAX compilation cache
+(``JAXQUAD_TEST_JAX_CACHE``, default ``$TMPDIR/jaxquad-report-test-cache``): only the first
+run of this file compiles.
+"""
+
+import base64
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxquad.cli import main
+from jaxquad.report import html, stats
+from jaxquad.tune.outputs import gains_toml
+
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = os.environ.get(
+    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-report-test-cache")
+)
+TINY = """\
+controllers = ["ptcm", "cmtc"]
+seeds = 8
+chunk = 4
+[sim]
+duration = 1.0
+windows = [[0.0, 1.0], [0.5, 1.0]]
+[family]
+horizon = 1.0
+gust_dur = [0.05, 0.2]
+[report]
+worst = 2
+bootstrap = 200
+"""
+
+
+def _env(**extra):
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=CACHE, **extra)
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"  # the cache needs one device
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env.pop("JAX_ENABLE_X64", None)
+    return env
+
+
+def _report(*args, env=None, **kw):
+    cmd = [sys.executable, "-m", "jaxquad.cli", "report", *map(str, args), "--quiet"]
+    kw.setdefault("stdout", subprocess.PIPE)
+    kw.setdefault("stderr", subprocess.PIPE)
+    return subprocess.Popen(cmd, env=env or _env(), cwd=ROOT, text=True, **kw)
+
+
+def _ok(p, timeout=400):
+    out, err = p.communicate(timeout=timeout)
+    assert p.returncode == 0, (out, err)
+    return out
+
+
+def _stable(path: Path) -> dict:
+    """report.json without ``run`` (timings, date, command): what must be bit-identical."""
+    d = json.loads((path / "report.json").read_text())
+    d.pop("run")
+    return d
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("report")
+    cfg = root / "tiny.toml"
+    cfg.write_text(TINY)
+    out = root / "ref"
+    _ok(_report("--config", cfg, "--out", out))
+    return cfg, out
+
+
+# --- statistics against independent references -------------------------------------------
+
+
+def test_bootstrap_matches_brute_force():
+    rng = np.random.default_rng(3)
+    v = np.round(rng.lognormal(size=37), 2)  # ties, as metrics of healthy runs can have
+    B, level = 300, 0.9
+    got = stats.describe(v, stats.bootstrap_counts(v.size, B, 11), level)
+    idx = np.random.default_rng(11).integers(0, v.size, size=(B, v.size))
+    brute = {"mean": [], "median": [], "p95": [], "p99": []}
+    for row in idx:
+        s = v[row]
+        brute["mean"].append(s.mean())
+        for k, q in stats.QUANTILES.items():
+            brute[k].append(np.quantile(s, q, method="inverted_cdf"))
+    a = (1 - level) / 2
+    for k, b in brute.items():
+        np.testing.assert_allclose(got["ci"][k], np.quantile(b, [a, 1 - a]), rtol=1e-12, err_msg=k)
+    assert got["median"] == np.quantile(v, 0.5, method="inverted_cdf")
+    assert got["p99"] == np.sort(v)[math.ceil(0.99 * v.size) - 1] and got["worst"] == v.max()
+    assert stats.describe(np.array([]), None)["mean"] is None
+
+
+def test_divergence_wilson_closed_form():
+    d = np.zeros(40, bool)
+    d[[3, 7, 8]] = True
+    t = np.where(d, [1.0 + i for i in range(40)], np.inf)
+    got = stats.divergence(d, t, 0.95)
+    n, k, z = 40, 3, 1.959963984540054
+    p = k / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    np.testing.assert_allclose(got["ci"], [c - h, c + h], rtol=1e-12)
+    assert (got["diverged"], got["t_first"], got["t_median"]) == (3, 4.0, 8.0)
+    lo, hi = stats.divergence(np.zeros(10, bool), np.full(10, np.inf))["ci"]
+    assert abs(lo) < 1e-12 and math.isclose(hi, z * z / (10 + z * z))
+
+
+# --- bad input: one line, exit 2, nothing written -----------------------------------------
+
+GOOD_GAINS = gains_toml("ptcm", __import__("jaxquad").ptcm_gains())
+BAD_CONFIGS = {
+    "malformed TOML": ("seeds = [", "malformed TOML"),
+    "unknown key": ("colour = 1", "colour"),
+    "unknown section key": ("[sim]\nspeed = 1", "sim.speed"),
+    "unknown report key": ("[report]\nfancy = true", "report.fancy"),
+    "wrong type": ('seeds = "many"', "seeds"),
+    "negative seed count": ("seeds = -4", "seeds"),
+    "negative seed count table": ("seeds = {start = 0, count = -1}", "seeds.count"),
+    "negative seed start": ("seeds = {start = -1, count = 2}", "seeds.start"),
+    "seeds beyond 2**31": ("seeds = {start = 2147483647, count = 2}", "seeds"),
+    "unknown controller": ('controllers = ["pid"]', "controllers[0]"),
+    "no controller": ("controllers = []", "controllers"),
+    "repeated controller": ('controllers = ["ptcm", "ptcm"]', "controllers"),
+    "zero chunk": ("chunk = 0", "chunk"),
+    "bad dtype": ('[sim]\ndtype = "float16"', "sim.dtype"),
+    "bad dt": ("[sim]\ndt = 0.5", "sim.dt"),
+    "zero duration": ("[sim]\nduration = 0.0", "sim.duration"),
+    "window outside": ("[sim]\nduration = 1.0\nwindows = [[0.5, 2.0]]", "sim.windows"),
+    "empty window": ("[sim]\nduration = 1.0\nwindows = [[0.5, 0.5]]", "sim.windows"),
+    "unknown family field": ("[family]\nwind = 2.0", "family"),
+    "empty family range": ("[family]\ngust_amp = [0.6, 0.2]", "family"),
+    "mass variation beyond the mass": ("[family]\ndm_amp = [0.6, 3.0]", "family"),
+    "envelope rate not dividing": (
+        "[sim]\nduration = 0.95\n[report]\nenvelope_hz = 10",
+        "report.envelope_hz",
+    ),
+    "zero bootstrap": ("[report]\nbootstrap = 0", "report.bootstrap"),
+    "ci of 1": ("[report]\nci = 1.0", "report.ci"),
+    "too many worst seeds": ("[report]\nworst = 50", "report.worst"),
+    "bad base gain": ("[base.ptcm]\nlam = [1, 2, 3]", "ptcm.lam"),
+    "missing base config": ('base_config = "nowhere.toml"', "base_config"),
+    "simulate config, bad plant": ("[plant]\nm = -1.0", "plant.m"),
+    "simulate config, bad sim": ("[sim]\ndt = 0.2\n[plant]\nm = 2.8", "sim.dt"),
+}
+BAD_FLAGS = {
+    "negative --seeds": (["--seeds", "-3"], "--seeds"),
+    "zero --seeds": (["--seeds", "0"], "--seeds"),
+    "non-integer --seeds": (["--seeds", "many"], "--seeds"),
+    "zero --duration": (["--duration", "0"], "--duration"),
+    "inf --duration": (["--duration", "inf"], "--duration"),
+    "unknown --controller": (["--controller", "pid"], "--controller"),
+    "bad --dtype": (["--dtype", "float16"], "--dtype"),
+    "zero --chunk": (["--chunk", "0"], "--chunk"),
+    "missing --config": (["--config", "nowhere.toml"], "--config"),
+    "missing --gains": (["--gains", "nowhere.toml"], "--gains"),
+    "--resume with --force": (["--resume", "--force"], "--force"),
+}
+BAD_GAINS = {
+    "gains.toml malformed": ("[ptcm\nlam = 1", "malformed TOML"),
+    "gains.toml not gains": ("[sim]\ndt = 0.001", "--gains"),
+    "gains.toml empty": ("# nothing\n", "--gains"),
+    "gains.toml bad value": (GOOD_GAINS.replace("N = [", "N = [7.0, "), "ptcm.N"),
+    "gains.toml unknown gain": ("[ptcm]\nkappa = [1, 1, 1, 1, 1, 1]", "ptcm.kappa"),
+}
+
+
+def _bad(argv, field, out, capsys):
+    assert main(["report", *map(str, argv), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("jaxquad: error:"), err
+    assert field in err, err
+
+
+@pytest.mark.parametrize("name", list(BAD_CONFIGS))
+def test_bad_config_exits_2_and_writes_nothing(name, tmp_path, capsys):
+    text, field = BAD_CONFIGS[name]
+    (tmp_path / "bad.toml").write_text(text + "\n")
+    _bad(["--config", tmp_path / "bad.toml"], field, tmp_path / "out", capsys)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name", list(BAD_FLAGS))
+def test_bad_flag_exits_2_and_writes_nothing(name, tmp_path, capsys):
+    argv, field = BAD_FLAGS[name]
+    _bad(argv, field, tmp_path / "out", capsys)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name", list(BAD_GAINS))
+def test_bad_gains_file_exits_2_and_writes_nothing(name, tmp_path, capsys):
+    text, field = BAD_GAINS[name]
+    (tmp_path / "gains.toml").write_text(text)
+    _bad(["--gains", tmp_path / "gains.toml"], field, tmp_path / "out", capsys)
+    assert not (tmp_path / "out").exists()
+
+
+def test_nonempty_out_needs_resume_or_force(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    _bad(["--seeds", "4"], "not empty", out, capsys)
+    _bad(["--seeds", "4", "--resume"], "no config.toml", out, capsys)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+def test_a_tuner_gains_toml_is_accepted(tmp_path):
+    from jaxquad.report.config import load_report_config
+
+    path = tmp_path / "gains.toml"
+    path.write_text(
+        gains_toml("ptcm", __import__("jaxquad").ptcm_gains()._replace(lam=np.full(6, 7.0)))
+    )
+    cfg, base = load_report_config(None, {"controllers": ["ptcm"]}, str(path))
+    assert base.ptcm.lam == [7.0] * 6 and cfg.controllers == ["ptcm"]
+
+
+# --- the tiny report -----------------------------------------------------------------------
+
+
+class _Page(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.imgs, self.text, self.stack, self.external = [], [], [], []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "img":
+            self.imgs.append(a["src"])
+        for k in ("href", "src"):
+            if k in a and not a[k].startswith(("data:", "#")):
+                self.external.append(a[k])
+        if tag == "script":
+            self.external.append("<script>")
+
+    def handle_data(self, data):
+        self.text.append(data)
+
+
+def _numbers(d, path=""):
+    """(path, value) of every number in the summary part of report.json."""
+    if isinstance(d, dict):
+        for k, v in d.items():
+            yield from _numbers(v, f"{path}.{k}")
+    elif isinstance(d, list):
+        for i, v in enumerate(d):
+            yield from _numbers(v, f"{path}[{i}]")
+    elif isinstance(d, int | float) and not isinstance(d, bool):
+        yield path, d
+
+
+def test_tiny_report_html_embeds_pngs_and_shows_the_json(tiny):
+    _, out = tiny
+    rep = json.loads((out / "report.json").read_text())
+    page = _Page()
+    page.feed((out / "report.html").read_text())
+    page.close()
+    assert not page.external, page.external
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    assert pngs == sorted(
+        ["ecdf_0-1.png", "ecdf_0.5-1.png", "envelope_position.png", "envelope_attitude.png",
+         "worst_ptcm.png", "worst_cmtc.png"]
+    )  # fmt: skip
+    assert len(page.imgs) == len(pngs)
+    embedded = {base64.b64decode(src.split(",", 1)[1]) for src in page.imgs}
+    assert all(src.startswith("data:image/png;base64,") for src in page.imgs)
+    assert embedded == {(out / p).read_bytes() for p in pngs}
+    assert all(b.startswith(b"\x89PNG\r\n\x1a\n") for b in embedded)
+    text = " ".join(page.text)
+    for sec in ("controllers", "gains", "seeds", "scenario"):
+        for path, v in _numbers(rep[sec], sec):
+            assert html.fmt(v) in text, (path, v)
+    for k in ("jax", "numpy", "python", "jaxquad", "device"):
+        assert str(rep["software"][k]) in text, k
+    assert set(rep["controllers"]) == {"ptcm", "cmtc"} and rep["dtype"] == "float32"
+    s = rep["controllers"]["ptcm"]
+    assert s["divergence"]["n"] == 8 and set(s["windows"]) == {"0-1", "0.5-1"}
+    assert s["windows"]["0.5-1"]["rmse_x@0.5-1"]["n"] == 8 - s["divergence"]["diverged"]
+    assert len(s["worst"]) == 2
+
+
+def test_seed_numbers_do_not_depend_on_the_chunk_size(tiny, tmp_path):
+    cfg, out = tiny
+    other = tmp_path / "chunk8"
+    _ok(_report("--config", cfg, "--chunk", "8", "--controller", "ptcm", "--out", other))
+    a, b = _stable(out), _stable(other)
+    assert a["controllers"]["ptcm"] == b["controllers"]["ptcm"]
+    za = [np.load(out / "chunks" / f"chunk_0000{i}.npz") for i in (0, 1)]
+    zb = np.load(other / "chunks" / "chunk_00000.npz")
+    for k in ("m_rmse", "m_max_abs", "m_chattering", "e"):
+        np.testing.assert_array_equal(np.concatenate([z[k] for z in za]), zb[k], err_msg=k)
+
+
+def test_kill_9_then_resume_is_bit_identical(tiny, tmp_path):
+    cfg, out = tiny
+    killed = tmp_path / "killed"
+    p = _report("--config", cfg, "--out", killed, env=_env(JAXQUAD_REPORT_CHUNK_PAUSE="3"))
+    first = killed / "chunks" / "chunk_00000.npz"
+    deadline = time.monotonic() + 300
+    while not first.exists() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.kill(p.pid, signal.SIGKILL)
+    p.communicate()
+    assert p.returncode == -signal.SIGKILL
+    done = sorted(f.name for f in (killed / "chunks").glob("*.npz"))
+    assert 1 <= len(done) < 4 and not (killed / "report.json").exists()
+    assert main(["report", "--config", str(cfg), "--out", str(killed)]) == 2  # busy DIR
+    _ok(_report("--config", cfg, "--out", killed, "--resume"))
+    assert _stable(killed) == _stable(out)
+    for f in sorted((out / "chunks").glob("*.npz")):
+        assert (killed / "chunks" / f.name).read_bytes() == f.read_bytes(), f.name
+    for f in out.glob("*.png"):
+        assert (killed / f.name).read_bytes() == f.read_bytes(), f.name
