@@ -23,15 +23,26 @@ from jaxquad.report.montecarlo import position_rms, worst_seeds
 
 __all__ = ["METRICS", "per_seed", "summarise", "envelopes", "report_dict"]
 
-#: (metric, labels, unit, description) rows of the summary tables
+#: (metric, labels, description) rows of the summary tables
 METRICS = (
-    ("rmse", ("pos",), "m", "3-D position RMS error"),
-    ("rmse", AXES, "m | rad", "RMS tracking error"),
-    ("max_abs", AXES, "m | rad", "max |tracking error|"),
-    ("chattering", INPUTS, "N/s | N m/s", "chattering index (TV / window)"),
-    ("effort", INPUTS, "N^2 s | (N m)^2 s", "control effort, integral of u^2"),
-    ("saturated_steps", (None,), "steps", "Eq. 10 arcsin saturated"),
+    ("rmse", ("pos",), "3-D position RMS error"),
+    ("rmse", AXES, "RMS tracking error"),
+    ("max_abs", AXES, "max |tracking error|"),
+    ("chattering", INPUTS, "chattering index (TV / window)"),
+    ("effort", INPUTS, "control effort, integral of u^2"),
+    ("saturated_steps", (None,), "Eq. 10 arcsin saturated"),
 )
+
+
+def unit(metric: str, label: str | None) -> str:
+    """The unit of a summary row (errors: m or rad; u1 is a force, u2..u4 torques)."""
+    if metric == "saturated_steps":
+        return "steps"
+    if metric in ("rmse", "max_abs"):
+        return "rad" if label in ("phi", "theta", "psi") else "m"
+    if metric == "chattering":
+        return "N/s" if label == "u1" else "N m/s"
+    return "N^2 s" if label == "u1" else "(N m)^2 s"
 
 
 def per_seed(metrics: dict, windows) -> dict[str, np.ndarray]:
@@ -39,7 +50,7 @@ def per_seed(metrics: dict, windows) -> dict[str, np.ndarray]:
     cols = {}
     pos = position_rms(metrics)
     for w, win in enumerate(windows):
-        for metric, labels, _, _ in METRICS:
+        for metric, labels, _ in METRICS:
             for lab in labels:
                 if metric == "rmse" and lab == "pos":
                     v = pos[:, w]

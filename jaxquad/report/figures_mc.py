@@ -50,15 +50,15 @@ def ecdf_figure(columns: dict[str, dict[str, np.ndarray]], window) -> Figure:
     axes = fig.subplots(3, 3).ravel()
     for ax, (metric, label, title, unit) in zip(axes, ECDF_METRICS, strict=True):
         col = column_name(metric, window, label)
-        positive = True
+        lo, hi = np.inf, 0.0
         for name, cols in columns.items():
             v = np.sort(np.asarray(cols[col], np.float64))
             if v.size == 0:
                 continue
-            positive &= bool(v[0] > 0)
+            lo, hi = min(lo, v[0]), max(hi, v[-1])
             y = np.arange(1, v.size + 1) / v.size
             ax.step(v, y, where="post", color=COLORS.get(name), label=f"{name.upper()}")
-        if positive:
+        if 0 < lo and hi > 10 * lo:  # log where the values span more than a decade
             ax.set_xscale("log")
             ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set(xlabel=f"{title} ({unit})", ylabel="fraction of seeds", ylim=(0, 1.02))

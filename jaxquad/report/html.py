@@ -8,7 +8,7 @@ import base64
 import html as _html
 import json
 
-from jaxquad.report.build import METRICS
+from jaxquad.report.build import METRICS, unit
 from jaxquad.report.stats import QUANTILES
 
 __all__ = ["fmt", "render"]
@@ -104,7 +104,7 @@ def _summary(name: str, window: str, stats: dict, level: float) -> str:
         "worst",
     ]
     rows = []
-    for metric, labels, unit, desc in METRICS:
+    for metric, labels, desc in METRICS:
         for lab in labels:
             col = f"{metric}_{lab}@{window}" if lab is not None else f"{metric}@{window}"
             d = stats[col]
@@ -112,7 +112,7 @@ def _summary(name: str, window: str, stats: dict, level: float) -> str:
             rows.append(
                 [
                     what,
-                    _e(unit),
+                    _e(unit(metric, lab)),
                     fmt(d["n"]),
                     *[_cell(d, s) for s in ("mean", *QUANTILES)],
                     fmt(d["worst"]),

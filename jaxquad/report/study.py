@@ -57,7 +57,7 @@ def figures(cfg, results: dict, worst: dict) -> dict[str, tuple[bytes, str]]:
         out[f"ecdf_{lab}"] = (
             figures_mc.png(fig),
             f"Empirical CDFs of the key metrics over [{lab.replace('-', ', ')}] s, healthy "
-            "seeds; log x-axis where every value is > 0.",
+            "seeds; log x-axis where the values span more than a decade.",
         )
     env = {n: build.envelopes(r) for n, r in results.items()}
     hz = cfg.report.envelope_hz
