@@ -298,22 +298,42 @@ def test_tiny_report_html_embeds_pngs_and_shows_the_json(tiny):
     assert len(s["worst"]) == 2
 
 
-def test_seed_numbers_do_not_depend_on_the_chunk_size(tiny, tmp_path):
-    cfg, out = tiny
-    other = tmp_path / "chunk8"
-    _ok(_report("--config", cfg, "--chunk", "8", "--controller", "ptcm", "--out", other))
-    a, b = _stable(out), _stable(other)
-    assert a["controllers"]["ptcm"] == b["controllers"]["ptcm"]
+PTCM8 = TINY.replace('["ptcm", "cmtc"]', '["ptcm"]').replace("chunk = 4", "chunk = 8")
+PTCM8 = PTCM8.replace("worst = 2", "worst = 0")
+
+
+@pytest.fixture(scope="module")
+def ptcm8(tmp_path_factory):
+    """PTCM alone, one chunk of 8 seeds, no worst-seed re-run."""
+    root = tmp_path_factory.mktemp("report8")
+    (root / "ptcm8.toml").write_text(PTCM8)
+    _ok(_report("--config", root / "ptcm8.toml", "--out", root / "out"))
+    return root / "out"
+
+
+def _comparable(path: Path) -> dict:
+    """_stable without what names the chunk size."""
+    d = _stable(path)
+    d["seeds"].pop("chunk")
+    d["reproduce"].pop("config_toml")
+    return d
+
+
+def test_seed_numbers_do_not_depend_on_the_chunk_size(tiny, ptcm8):
+    _, out = tiny
+    a, b = _stable(out)["controllers"]["ptcm"], _stable(ptcm8)["controllers"]["ptcm"]
+    assert a["windows"] == b["windows"] and a["divergence"] == b["divergence"]
     za = [np.load(out / "chunks" / f"chunk_0000{i}.npz") for i in (0, 1)]
-    zb = np.load(other / "chunks" / "chunk_00000.npz")
-    for k in ("m_rmse", "m_max_abs", "m_chattering", "e"):
+    zb = np.load(ptcm8 / "chunks" / "chunk_00000.npz")
+    for k in ("m_rmse", "m_max_abs", "m_chattering", "m_effort", "m_diverged", "e"):
         np.testing.assert_array_equal(np.concatenate([z[k] for z in za]), zb[k], err_msg=k)
 
 
-def test_kill_9_then_resume_is_bit_identical(tiny, tmp_path):
-    cfg, out = tiny
+def test_kill_9_then_resume_is_bit_identical(ptcm8, tmp_path):
+    cfg = tmp_path / "ptcm4.toml"
+    cfg.write_text(PTCM8.replace("chunk = 8", "chunk = 4"))
     killed = tmp_path / "killed"
-    p = _report("--config", cfg, "--out", killed, env=_env(JAXQUAD_REPORT_CHUNK_PAUSE="3"))
+    p = _report("--config", cfg, "--out", killed, env=_env(JAXQUAD_REPORT_CHUNK_PAUSE="5"))
     first = killed / "chunks" / "chunk_00000.npz"
     deadline = time.monotonic() + 300
     while not first.exists() and p.poll() is None and time.monotonic() < deadline:
@@ -322,11 +342,12 @@ def test_kill_9_then_resume_is_bit_identical(tiny, tmp_path):
     p.communicate()
     assert p.returncode == -signal.SIGKILL
     done = sorted(f.name for f in (killed / "chunks").glob("*.npz"))
-    assert 1 <= len(done) < 4 and not (killed / "report.json").exists()
+    assert done == ["chunk_00000.npz"] and not (killed / "report.json").exists()
     assert main(["report", "--config", str(cfg), "--out", str(killed)]) == 2  # busy DIR
     _ok(_report("--config", cfg, "--out", killed, "--resume"))
-    assert _stable(killed) == _stable(out)
-    for f in sorted((out / "chunks").glob("*.npz")):
-        assert (killed / "chunks" / f.name).read_bytes() == f.read_bytes(), f.name
-    for f in out.glob("*.png"):
-        assert (killed / f.name).read_bytes() == f.read_bytes(), f.name
+    # the same report as an uninterrupted run (one of another chunk size: the same numbers)
+    assert _comparable(killed) == _comparable(ptcm8)
+    pngs = sorted(f.name for f in ptcm8.glob("*.png"))
+    assert pngs == sorted(f.name for f in killed.glob("*.png")) and len(pngs) == 4
+    for name in pngs:
+        assert (killed / name).read_bytes() == (ptcm8 / name).read_bytes(), name

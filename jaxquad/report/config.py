@@ -25,7 +25,7 @@ from pydantic import Field, ValidationError
 import jaxquad as jq
 from jaxquad.config import parse_config, read_toml
 from jaxquad.plant.family import check_family
-from jaxquad.sweep.config import _M, Seeds, _merge, base_data
+from jaxquad.sweep.config import _M, Seeds, _merge, base_config
 from jaxquad.sweep.config import Sim as _SweepSim
 from jaxquad.sweep.outputs import to_toml
 
@@ -124,13 +124,7 @@ def _validate(data: dict, root: Path | None) -> tuple[ReportConfig, jq.Config]:
         k = cfg.decimation(getattr(cfg.report, key))
         if n % k:
             _fail(f"report.{key}", f"1/({key} dt) = {k} steps must divide the {n} steps")
-    base = base_data(cfg, root)
-    base.pop("sim", None)  # the report's [sim] decides the rollout
-    try:
-        base_cfg = parse_config(base)
-    except jq.ConfigError as err:
-        raise jq.ConfigError(f"base: {err}") from None
-    base_cfg.sim.dtype = cfg.sim.dtype
+    base_cfg = base_config(cfg, root)
     try:
         check_family(cfg.disturbance_family(), _nominal(base_cfg))
     except (TypeError, ValueError) as err:

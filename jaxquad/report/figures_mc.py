@@ -103,7 +103,7 @@ def envelope_figure(env: dict, kind: str) -> Figure:
     return fig
 
 
-def worst_figure(name: str, runs: dict, rms: list[float]) -> Figure:
+def worst_figure(name: str, runs: dict, rms: list[float], window: str = "") -> Figure:
     """The re-simulated worst seeds of ``name`` (``montecarlo.worst_runs``): position errors
     (left) and the disturbances d1..d6 of the realisation (right), one row per seed."""
     k = len(runs["seeds"])
@@ -120,7 +120,7 @@ def worst_figure(name: str, runs: dict, rms: list[float]) -> Figure:
         div = bool(runs["metrics"]["diverged"][r])
         t_div = float(runs["metrics"]["t_diverged"][r])
         note = f", diverged at {t_div:.3g} s" if div else ""
-        ax.set_title(f"seed {seed}: position RMS {rms[r]:.3g} m{note}", fontsize=9)
+        ax.set_title(f"seed {seed}: position RMS [{window}] {rms[r]:.3g} m{note}", fontsize=9)
         ax.set_ylabel("error (m)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=3, loc="best")

@@ -70,6 +70,11 @@ def plan(cfg) -> Plan:
 
 
 def _program(controller, family, sim, fields: tuple[str, ...]):
+    """Jitted :func:`_batch`."""
+    return jax.jit(_batch(controller, family, sim, fields))
+
+
+def _batch(controller, family, sim, fields: tuple[str, ...]):
     """Metrics and the trajectory ``fields`` of a batch of seeds (every lane the base
     gains): one rollout in the lanes layout."""
 
@@ -81,7 +86,7 @@ def _program(controller, family, sim, fields: tuple[str, ...]):
         )
         return m, {f: traj[f] for f in fields}
 
-    return jax.jit(fn)
+    return fn
 
 
 def _write(out: Path, c: int, name: str, seeds, m, e, fingerprint: str) -> None:
@@ -182,7 +187,7 @@ def worst_seeds(res: dict, k: int) -> list[int]:
 
 def worst_runs(cfg, base_cfg, name: str, seeds: list[int]) -> dict:
     """Re-simulate ``seeds`` of controller ``name`` (one batch) at ``report.worst_hz``:
-    ``t`` (T,), ``X`` (k, T, 12), ``u`` (k, T, 4), ``e`` (k, T, 6), the reference position,
+    ``t`` (T,), ``X`` (k, T, 12), ``u`` (k, T, 4), ``e`` (k, T, 6),
     the disturbance realisation ``d`` (k, T, 6) (d1..d6 of Section 5 along the trajectory)
     and the true mass ``m`` (k, T), and the re-run metrics."""
     if not seeds:
@@ -190,18 +195,22 @@ def worst_runs(cfg, base_cfg, name: str, seeds: list[int]) -> dict:
     family = cfg.disturbance_family()
     sim = cfg.sim_config()._replace(decimate=cfg.decimation(cfg.report.worst_hz))
     ctrl, params, scenario = jq.make(name, config=base_cfg)
-    fn = _program(ctrl, family, sim, ("t", "X", "u", "e"))
-    s = np.asarray(seeds, np.int32)
-    m, traj = jax.tree.map(np.asarray, fn(s, params, scenario))
-    t = traj["t"]
+    batch = _batch(ctrl, family, sim, ("t", "X", "u", "e"))
 
-    def realisation(seed, X):
-        sc = sample_scenario(jax.random.key(seed), scenario, family)
+    def realisation(seed, t, X, base):
+        sc = sample_scenario(jax.random.key(seed), base, family)
         d = jax.vmap(lambda ti, xi: disturbances(sc.disturbance, ti, xi))(t, X)
         mass = jax.vmap(lambda ti: true_params(sc.plant, sc.variation, ti).m)(t)
         return d, mass
 
-    d, mass = jax.jit(jax.vmap(realisation))(s, traj["X"].astype(t.dtype))
+    def fn(seeds, params, base):  # one program: the re-run and the realisations
+        m, traj = batch(seeds, params, base)
+        d, mass = jax.vmap(realisation, (0, None, 0, None))(seeds, traj["t"], traj["X"], base)
+        return m, traj, d, mass
+
+    s = np.asarray(seeds, np.int32)
+    m, traj, d, mass = jax.tree.map(np.asarray, jax.jit(fn)(s, params, scenario))
+    t = traj["t"]
     return dict(
         seeds=list(seeds),
         t=t,

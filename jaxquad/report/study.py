@@ -71,7 +71,7 @@ def figures(cfg, results: dict, worst: dict) -> dict[str, tuple[bytes, str]]:
     for name, runs in worst.items():
         if runs:
             rms = [w["rmse_pos"] for w in build.worst_list(results[name], cfg.report.worst)]
-            fig = figures_mc.worst_figure(name, runs, rms)
+            fig = figures_mc.worst_figure(name, runs, rms, window_label(sim.windows[-1]))
             out[f"worst_{name}"] = (
                 figures_mc.png(fig),
                 f"{name.upper()}: the {len(runs['seeds'])} worst seeds (diverged first, then by "

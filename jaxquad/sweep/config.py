@@ -20,7 +20,14 @@ import jaxquad as jq
 from jaxquad.config import parse_config
 from jaxquad.config.schema import read_toml
 
-__all__ = ["SweepConfig", "Parameter", "load_sweep_config", "parse_sweep_config", "base_data"]
+__all__ = [
+    "SweepConfig",
+    "Parameter",
+    "load_sweep_config",
+    "parse_sweep_config",
+    "base_data",
+    "base_config",
+]
 
 NonNeg = Annotated[int, Field(ge=0)]
 PosInt = Annotated[int, Field(gt=0)]
@@ -198,14 +205,20 @@ def parse_sweep_config(data: dict, root: Path | None = None) -> tuple[SweepConfi
         loc = "".join(f"[{x}]" if isinstance(x, int) else f".{x}" for x in e["loc"])
         loc = loc.lstrip(".") or "(top level)"
         raise jq.ConfigError(f"config field '{loc}': {msg}") from None
+    return cfg, base_config(cfg, root)
+
+
+def base_config(cfg, root: Path | None = None) -> jq.Config:
+    """The validated base (:func:`base_data`) of a sweep or report config ``cfg``, with its
+    dtype; the base's ``[sim]`` is dropped (the job's own ``[sim]`` decides the rollout)."""
     base = base_data(cfg, root)
-    base.pop("sim", None)  # the sweep's [sim] decides the rollout
+    base.pop("sim", None)
     try:
         base_cfg = parse_config(base)
     except jq.ConfigError as err:
         raise jq.ConfigError(f"base: {err}") from None
     base_cfg.sim.dtype = cfg.sim.dtype
-    return cfg, base_cfg
+    return base_cfg
 
 
 def load_sweep_config(path: str | Path) -> tuple[SweepConfig, jq.Config]:
