@@ -112,22 +112,27 @@ def worst_figure(name: str, runs: dict, rms: list[float], window: str = "") -> F
     t = runs["t"]
     for r, seed in enumerate(runs["seeds"]):
         ax, bx = axes[r]
-        e = runs["e"][r]
-        for i, sym, _ in _POS:
-            ax.plot(t, e[:, i], lw=0.8, label=f"$e_{sym}$")
-        lo, hi = e[:, [0, 4, 5]].min(1), e[:, [0, 4, 5]].max(1)
-        _focus(ax, t, lo, hi)
         div = bool(runs["metrics"]["diverged"][r])
         t_div = float(runs["metrics"]["t_diverged"][r])
-        note = f", diverged at {t_div:.3g} s" if div else ""
-        ax.set_title(f"seed {seed}: position RMS [{window}] {rms[r]:.3g} m{note}", fontsize=9)
+        keep = t < t_div if div else np.ones(t.shape, bool)  # a diverged run is frozen after
+        keep[:2] = True
+        tk, e = t[keep], runs["e"][r][keep]
+        for i, sym, _ in _POS:
+            ax.plot(tk, e[:, i], lw=0.8, label=f"$e_{sym}$")
+        if div:
+            ax.axvline(t_div, color="k", ls=":", lw=1)
+            title = f"seed {seed}: diverged at {t_div:.3g} s (shown up to it)"
+        else:
+            _focus(ax, tk, e[:, [0, 4, 5]].min(1), e[:, [0, 4, 5]].max(1))
+            title = f"seed {seed}: position RMS [{window}] {rms[r]:.3g} m"
+        ax.set_title(title, fontsize=9)
         ax.set_ylabel("error (m)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, ncol=3, loc="best")
         for j in range(6):
-            bx.plot(t, runs["d"][r][:, j], lw=0.8, label=f"$d_{j + 1}$")
-        bx.set_title(f"seed {seed}: disturbance realisation (mass {runs['m'][r].min():.2f}-"
-                     f"{runs['m'][r].max():.2f} kg)", fontsize=9)  # fmt: skip
+            bx.plot(tk, runs["d"][r][keep, j], lw=0.8, label=f"$d_{j + 1}$")
+        bx.set_title(f"seed {seed}: disturbance realisation (mass {runs['m'][r][keep].min():.2f}-"
+                     f"{runs['m'][r][keep].max():.2f} kg)", fontsize=9)  # fmt: skip
         bx.set_ylabel("d")
         bx.grid(alpha=0.3)
         bx.legend(fontsize=7, ncol=3, loc="best")
