@@ -99,6 +99,8 @@ ptcm_cfg = jt.parse_tune_config(
         **common,
     )
 )
+if FAST:  # the smoke configuration of the test suite (lam and three gamma_mu): seconds
+    ptcm_cfg = jt.load_tune_config("../sweeps/tune_smoke.toml")
 cmtc_cfg = jt.parse_tune_config(
     dict(
         controller="cmtc",

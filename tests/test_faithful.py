@@ -167,8 +167,10 @@ def test_gradient_with_a_diverging_lane_is_finite_and_leaves_other_lanes_alone()
     assert np.asarray(m["diverged"]).tolist() == [False, True, False]
     g_lam, g_om = grad(lam3, omega)
     assert np.all(np.isfinite(g_lam)) and np.isfinite(g_om)
-    g2_lam, _ = grad(lam3[jnp.array([0, 2])], omega)
-    np.testing.assert_allclose(g_lam[jnp.array([0, 2])], g2_lam, rtol=1e-12, atol=1e-300)
+    # the same program with lane 1 healthy: lanes 0 and 2 get the same gradient
+    g2_lam, _ = grad(lam3.at[1].set(lam0), omega)
+    keep = jnp.array([0, 2])
+    np.testing.assert_allclose(g_lam[keep], g2_lam[keep], rtol=1e-12, atol=1e-300)
     # the diverged lane's surrogate is near its maximum: 1 per step after divergence
     t_div = float(m["t_diverged"][1])
     assert float(m["divergence_penalty"][0][1]) >= (0.3 - t_div) / 0.3 - 1e-9

@@ -9,7 +9,7 @@
   ``python3`` kernel; any cell error fails the test. A last cell, added here, checks that
   the kernel imported jaxquad from this checkout, that x64 is still off and that the
   inline backend is in use. The kernels share a persistent JAX compilation cache
-  (``JAXQUAD_TEST_JAX_CACHE``, default ``$TMPDIR/jaxquad-notebooks-test-cache``), set
+  (``JAXQUAD_TEST_JAX_CACHE``, default ``$TMPDIR/jaxquad-test-cache``), set
   through the environment here and never in a notebook.
 """
 
@@ -26,7 +26,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.py"))
 CACHE = os.environ.get(
-    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-notebooks-test-cache")
+    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-test-cache")
 )
 
 #: what a notebook may import from jaxquad (public packages and the documented report API)

@@ -5,7 +5,7 @@ parses, embeds its PNGs and shows the numbers of ``report.json``; a seed's numbe
 depend on the chunk size; ``kill -9`` + ``--resume`` gives the same report bit for bit.
 
 Runs are subprocesses on one XLA device sharing a persistent JAX compilation cache
-(``JAXQUAD_TEST_JAX_CACHE``, default ``$TMPDIR/jaxquad-report-test-cache``): only the first
+(``JAXQUAD_TEST_JAX_CACHE``, default ``$TMPDIR/jaxquad-test-cache``): only the first
 run of this file compiles.
 """
 
@@ -30,7 +30,7 @@ from jaxquad.tune.outputs import gains_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 CACHE = os.environ.get(
-    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-report-test-cache")
+    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-test-cache")
 )
 TINY = """\
 controllers = ["ptcm", "cmtc"]

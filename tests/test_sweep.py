@@ -4,7 +4,7 @@ nothing written, and the smoke sweep's ``results.csv`` is bit-identical after ``
 
 Every run is a subprocess of the smoke config (one compiled program); they share a
 persistent JAX compilation cache (``JAXQUAD_TEST_JAX_CACHE``, default
-``$TMPDIR/jaxquad-sweep-test-cache``), so only the first run of this file compiles.
+``$TMPDIR/jaxquad-test-cache``), so only the first run of this file compiles.
 """
 
 import os
@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "sweeps" / "sweep_smoke.toml"
 EXAMPLES = sorted((ROOT / "sweeps").glob("sweep_*.toml"))
 CACHE = os.environ.get(
-    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-sweep-test-cache")
+    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-test-cache")
 )
 
 

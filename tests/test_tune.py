@@ -2,7 +2,7 @@
 gradient from a diverging start, bit-identical ``--resume`` after ``kill -9``, bad configs.
 
 The subprocess runs share a persistent JAX compilation cache (``JAXQUAD_TEST_JAX_CACHE``,
-default ``$TMPDIR/jaxquad-tune-test-cache``): the first run of this file compiles the
+default ``$TMPDIR/jaxquad-test-cache``): the first run of this file compiles the
 closed-loop gradient (~1-2 min on 2 cores), later runs reuse it.
 """
 
@@ -28,7 +28,7 @@ from jaxquad.tune import make_problem, objective, parse_tune_config
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "sweeps" / "tune_smoke.toml"
 CACHE = os.environ.get(
-    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-tune-test-cache")
+    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-test-cache")
 )
 
 
