@@ -24,6 +24,15 @@ from jaxquad.tune import make_problem, objective, parse_tune_config
 
 
 def timed(f, *a, repeats=2):
+    """(compile seconds, best run seconds) of a jitted ``f``; ``repeats=0``: one call,
+    compiled ahead (``lower().compile()``) so the run is timed alone."""
+    if repeats == 0:
+        t0 = time.perf_counter()
+        g = f.lower(*a).compile()
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        jax.block_until_ready(g(*a))
+        return first, time.perf_counter() - t0
     t0 = time.perf_counter()
     jax.block_until_ready(f(*a))
     first = time.perf_counter() - t0
@@ -41,7 +50,7 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=64)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--forward-mode", action="store_true")
-    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=1, help="0: one timed call after compiling")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     raw = read_toml(a.config)
