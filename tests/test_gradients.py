@@ -1,6 +1,8 @@
 """The closed loop is differentiable: reverse mode through the (checkpointed) rollout agrees
 with central finite differences, and no gradient is NaN."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,7 +12,10 @@ from jaxquad import PTCMParams, SimConfig, default_design, paper_scenario, ptcm,
 F64 = jnp.float64
 
 
+@functools.cache
 def _loss_fn(remat):
+    """``(loss, gains0, grad)``: one compiled ``grad`` (w.r.t. lam and gamma_mu) per remat
+    setting, shared by the tests of this file."""
     sc = paper_scenario(F64)
     p = PTCMParams(ptcm_gains(F64), default_design(F64))
     cfg = SimConfig(duration=0.3, windows=((0.0, 0.3),), decimate=0, remat=remat)
@@ -20,12 +25,12 @@ def _loss_fn(remat):
         m, _ = rollout(ptcm(), p._replace(gains=gains), sc, cfg)
         return jnp.sum(jnp.square(m["rmse"][0][jnp.array([0, 4, 5])]))
 
-    return loss, p.gains
+    return loss, p.gains, jax.jit(jax.grad(loss, argnums=(0, 1)))
 
 
 def test_rollout_gradient_matches_central_differences():
-    loss, g0 = _loss_fn(remat=True)
-    grads = jax.jit(jax.grad(loss, argnums=(0, 1)))(g0.lam, g0.gamma_mu)
+    loss, g0, grad = _loss_fn(remat=True)
+    grads = grad(g0.lam, g0.gamma_mu)
     for leaf in grads:
         assert np.all(np.isfinite(leaf))
     f = jax.jit(loss)
@@ -40,11 +45,10 @@ def test_rollout_gradient_matches_central_differences():
 
 
 def test_remat_does_not_change_the_gradient():
-    loss_r, g0 = _loss_fn(remat=True)
-    loss_p, _ = _loss_fn(remat=False)
-    gr = jax.jit(jax.grad(loss_r))(g0.lam, g0.gamma_mu)
-    gp = jax.jit(jax.grad(loss_p))(g0.lam, g0.gamma_mu)
-    np.testing.assert_allclose(gr, gp, rtol=1e-9, atol=1e-14)
+    _, g0, grad_r = _loss_fn(remat=True)
+    _, _, grad_p = _loss_fn(remat=False)
+    for gr, gp in zip(grad_r(g0.lam, g0.gamma_mu), grad_p(g0.lam, g0.gamma_mu), strict=True):
+        np.testing.assert_allclose(gr, gp, rtol=1e-9, atol=1e-14)
 
 
 def test_lanes_gradient_matches_per_lane_gradients():
@@ -53,7 +57,7 @@ def test_lanes_gradient_matches_per_lane_gradients():
     unbatched gradient."""
     from jaxquad import batch
 
-    loss, g0 = _loss_fn(remat=True)
+    _, g0, grad = _loss_fn(remat=True)
     sc = paper_scenario(F64)
     p = PTCMParams(ptcm_gains(F64), default_design(F64))
     cfg = SimConfig(duration=0.3, windows=((0.0, 0.3),), decimate=0, remat=True)
@@ -67,6 +71,6 @@ def test_lanes_gradient_matches_per_lane_gradients():
         return jnp.sum(jnp.square(m["rmse"][0][jnp.array([0, 4, 5])]))
 
     g_lanes = jax.jit(jax.grad(lanes_loss))(lam)
-    g_one = jax.jit(jax.grad(loss))
     for i in range(3):
-        np.testing.assert_allclose(g_lanes[i], g_one(lam[i], g0.gamma_mu), rtol=1e-9, atol=1e-14)
+        g_one = grad(lam[i], g0.gamma_mu)[0]
+        np.testing.assert_allclose(g_lanes[i], g_one, rtol=1e-9, atol=1e-14)
