@@ -282,16 +282,7 @@ def run(
         machine the tests ran on).
     """
     cfg = SimConfig() if cfg is None else cfg
-    dtype = np.dtype(dtype)
-    if dtype not in (np.float32, np.float64):
-        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
-    if dtype == np.float64 and not jax.config.jax_enable_x64:
-        raise ValueError("dtype=float64 needs jax_enable_x64 (JAX_ENABLE_X64=1 or jax.config)")
-    seeds = np.asarray(seeds).reshape(-1)
-    if seeds.size == 0 or not np.issubdtype(seeds.dtype, np.integer):
-        raise ValueError("seeds must be a non-empty sequence of integers")
-    if seeds.min() < 0 or seeds.max() >= 2**31:
-        raise ValueError("seeds must satisfy 0 <= seed < 2**31")
+    dtype, seeds = _check_dtype_seeds(dtype, seeds)
     if trajectories_for and cfg.decimate <= 0:
         raise ValueError("trajectories_for needs cfg.decimate > 0 (the trajectory sampling)")
     base, family = _resolve_scenario(scenario, family, dtype)
@@ -365,14 +356,7 @@ def trajectories(
     cfg = SimConfig(decimate=10) if cfg is None else cfg
     if cfg.decimate <= 0:
         raise ValueError("trajectories needs cfg.decimate > 0 (the trajectory sampling)")
-    dtype = np.dtype(dtype)
-    if dtype == np.float64 and not jax.config.jax_enable_x64:
-        raise ValueError("dtype=float64 needs jax_enable_x64 (JAX_ENABLE_X64=1 or jax.config)")
-    seeds = np.asarray(seeds).reshape(-1)
-    if seeds.size == 0 or not np.issubdtype(seeds.dtype, np.integer):
-        raise ValueError("seeds must be a non-empty sequence of integers")
-    if seeds.min() < 0 or seeds.max() >= 2**31:
-        raise ValueError("seeds must satisfy 0 <= seed < 2**31")
+    dtype, seeds = _check_dtype_seeds(dtype, seeds)
     base, family = _resolve_scenario(scenario, family, dtype)
     params = cast(params, dtype)
     gains = _host_gains(params, gain_sets, dtype)
@@ -381,6 +365,22 @@ def trajectories(
         for s in seeds
     ]
     return {k: np.stack([r[k] for r in runs]) for k in runs[0]}
+
+
+def _check_dtype_seeds(dtype, seeds) -> tuple[np.dtype, np.ndarray]:
+    """The checked ``(dtype, seeds)`` of :func:`run` and :func:`trajectories`: float32 or
+    float64 (x64 on), a non-empty flat integer array with ``0 <= seed < 2**31``."""
+    dtype = np.dtype(dtype)
+    if dtype not in (np.float32, np.float64):
+        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+    if dtype == np.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("dtype=float64 needs jax_enable_x64 (JAX_ENABLE_X64=1 or jax.config)")
+    seeds = np.asarray(seeds).reshape(-1)
+    if seeds.size == 0 or not np.issubdtype(seeds.dtype, np.integer):
+        raise ValueError("seeds must be a non-empty sequence of integers")
+    if seeds.min() < 0 or seeds.max() >= 2**31:
+        raise ValueError("seeds must satisfy 0 <= seed < 2**31")
+    return dtype, seeds
 
 
 def _trajectory(controller, family, cfg, params, base, gains, seed, j):

@@ -177,8 +177,8 @@ def run_gradient(
     ``out=None``: no checkpoints."""
     opt = make_optimizer(cfg.optimizer)
     if resume and out is not None and (out / CHECKPOINT).exists():  # theta from the checkpoint
-        theta0, lr_mult, timings = np.zeros((cfg.starts.count, problem.space.size)), None, []
-        lr_mult = lr_multipliers(cfg)
+        theta0 = np.zeros((cfg.starts.count, problem.space.size))  # shapes only
+        lr_mult, timings = lr_multipliers(cfg), []
     else:
         theta0, lr_mult, timings = initial_thetas(cfg, problem)
     dt = problem.dtype
