@@ -185,6 +185,10 @@ class _Field(ValueError):
         super().__init__(f"config field '{field}': {msg}")
 
 
+def _union_tag(part: str) -> bool:
+    return part in ("float", "int", "str", "bool") or "[" in part
+
+
 def parse_tune_config(data: dict) -> TuneConfig:
     try:
         return TuneConfig.model_validate(data)
@@ -193,7 +197,9 @@ def parse_tune_config(data: dict) -> TuneConfig:
         msg = e["msg"].removeprefix("Value error, ")
         if msg.startswith("config field "):
             raise jq.ConfigError(msg) from None
-        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
+        # drop pydantic's union-member tags ("float", "list[...]") from the field path
+        parts = [str(x) for x in e["loc"] if not _union_tag(str(x))]
+        loc = ".".join(parts) or "(top level)"
         raise jq.ConfigError(f"config field '{loc}': {msg}") from None
 
 
