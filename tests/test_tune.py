@@ -87,7 +87,11 @@ def test_smoke_run_through_the_cli(tmp_path):
     assert cfg.ptcm.gamma_f == [5, 6, 8, 6, 2, 2]  # not tuned: Table 2
     import json
 
-    h = json.loads((out / "heldout.json").read_text())
+    def _no_nan(c):
+        raise AssertionError(f"heldout.json is not strict JSON: {c}")
+
+    h = json.loads((out / "heldout.json").read_text(), parse_constant=_no_nan)
+    assert h["loss_terms"]["effort"]["improvement"] is None  # 0 / 0: null, not NaN
     assert set(h["diverged"]) == {"tuned", "table2"}
     assert len(h["tracking_improvement_ci"]) == 2
     assert set(h["chattering_ratio"]) == {"u1", "u2", "u3", "u4"}
@@ -264,6 +268,46 @@ def test_loss_terms_against_a_hand_computed_example():
         np.testing.assert_allclose(t["total"][g], sum(ref.values()), rtol=1e-12)
 
 
+def test_channel_losses_by_hand_and_composition_by_brute_force():
+    """``channel_losses`` against an explicit loop (channel u2 = phi and y; u3 = theta and
+    x), summing to ``total``; ``search.compose`` against a brute-force pick per column."""
+    from jaxquad.tune.loss import channel_losses, loss_terms, weights
+    from jaxquad.tune.search import compose
+
+    rng = np.random.default_rng(5)
+    G, S = 5, 3
+    m = {
+        "ms": rng.uniform(0, 1e-4, (G, S, 1, 6)),
+        "effort": rng.uniform(0, 10, (G, S, 1, 4)),
+        "du_ms": rng.uniform(0, 1e-6, (G, S, 1, 4)),
+        "chattering": rng.uniform(0, 1, (G, S, 1, 4)),
+        "divergence_penalty": rng.uniform(0, 1e-3, (G, S, 1)),
+    }
+    loss = dict(q=[1, 2, 3, 4, 5, 6], rho_u=1e-3, rho_c=7.0, rho_tv=[0, 1, 2, 3])
+    lc = parse_tune_config(dict(loss=loss | dict(tv_free=[0, 0.5, 0, 0.4]))).loss
+    w = weights(lc, jnp.float64)
+    ch = np.array(channel_losses(m, w))
+    axes = {0: [0], 1: [1, 5], 2: [2, 4], 3: [3]}  # u1: z, u2: phi y, u3: theta x, u4: psi
+    q, free = [1, 2, 3, 4, 5, 6], [0, 0.5, 0, 0.4]
+    for g in range(G):
+        for j, ax in axes.items():
+            ref = sum(q[i] * m["ms"][g, :, 0, i].mean() for i in ax)
+            ref += 1e-3 * m["effort"][g, :, 0, j].mean() + 7.0 * m["du_ms"][g, :, 0, j].mean()
+            ref += j * max(m["chattering"][g, :, 0, j].mean() - free[j], 0.0)
+            ref += m["divergence_penalty"][g, :, 0].mean() / 4
+            np.testing.assert_allclose(ch[g, j], ref, rtol=1e-12)
+    np.testing.assert_allclose(ch.sum(1), loss_terms(m, w)["total"], rtol=1e-12)
+
+    entries = [("lam", i) for i in range(6)] + [("gamma_mu", 5), ("gamma_f", 0)]
+    thetas = rng.normal(size=(G, len(entries)))
+    ch[2, 1] = np.nan  # a non-finite score is never picked
+    comp = compose(thetas, ch, entries)
+    for col, (_, axis) in enumerate(entries):
+        j = next(j for j, ax in axes.items() if axis in ax)
+        scores = [ch[g, j] if np.isfinite(ch[g, j]) else np.inf for g in range(G)]
+        assert comp[col] == thetas[int(np.argmin(scores)), col]
+
+
 def test_clip_by_norm_matches_optax_and_survives_float32_overflow():
     from jaxquad.tune.loop import clip_by_norm
 
@@ -276,3 +320,45 @@ def test_clip_by_norm_matches_optax_and_survives_float32_overflow():
     got, _ = clip_by_norm(1.0).update(big, optax.EmptyState())
     np.testing.assert_allclose(got, np.array([3, -4, 12]) / 13, rtol=1e-6)
     assert np.all(np.asarray(clip_by_norm(1.0).update(g * 0, None)[0]) == 0)
+
+
+TUNE_EXAMPLES = sorted((ROOT / "sweeps").glob("tune_*.toml"))
+
+
+@pytest.mark.parametrize("path", TUNE_EXAMPLES, ids=lambda p: p.name)
+def test_example_tune_configs_parse(path):
+    cfg = parse_tune_config(tomllib.loads(path.read_text()))
+    assert cfg.controller in ("ptcm", "cmtc")
+    if path.name == "tune_composed.toml":
+        assert cfg.method == "random" and cfg.random.compose
+
+
+def test_random_rounds_and_composition_on_the_smoke_problem():
+    """``rank_random`` with ``compose`` and 2 rounds: the rows are round 1 (base + samples),
+    the composed set, round 2 (inside the shrunk box around the best of what came before),
+    the composed set over all; each composed row is ``compose`` of the rows before it, and
+    every row's total is its own forward evaluation."""
+    from jaxquad.tune.loop import train_seeds
+    from jaxquad.tune.search import compose, rank_random
+
+    data = tomllib.loads(SMOKE.read_text())
+    data["train"] |= {"duration": 0.1, "window": [0.0, 0.1]}
+    data["random"] = {"samples": 5, "chunk": 4, "compose": True, "rounds": 2, "shrink": 0.5}
+    cfg = parse_tune_config(data)
+    pb = make_problem(cfg)
+    rk = rank_random(cfg, pb)
+    n = pb.space.size
+    assert rk.thetas.shape == (6 + 1 + 5 + 1, n) and rk.totals.shape == (13,)
+    np.testing.assert_array_equal(rk.thetas[0], pb.space.to_log(pb.params.gains))
+    # the scores again, by one more evaluation of every row, with the per-channel split
+    seeds = jnp.asarray(train_seeds(cfg, 0))
+    f = jax.jit(lambda th: objective(pb, pb.params, pb.scenario, th, seeds, channels=True)[1])
+    terms = [f(jnp.asarray(rk.thetas[i : i + 1], pb.dtype)) for i in range(13)]
+    tot = np.array([float(t["total"][0]) for t in terms])
+    ch = np.array([np.asarray(t["channels"][0], np.float64) for t in terms])
+    np.testing.assert_allclose(rk.totals, tot, rtol=1e-6)
+    np.testing.assert_allclose(rk.thetas[6], compose(rk.thetas[:6], ch[:6], pb.space.entries))
+    np.testing.assert_allclose(rk.thetas[12], compose(rk.thetas[:12], ch[:12], pb.space.entries))
+    centre = rk.thetas[int(np.argmin(tot[:7]))]
+    d = rk.thetas[7:12] - centre
+    assert np.all(np.abs(d) <= np.log(4.0) * 0.5 + 1e-12) and np.abs(d).max() > 0.1

@@ -93,6 +93,9 @@ class Random(_M):
     samples: PosInt = 127  # gain sets in the box (method = "random")
     box: Pair = [0.25, 4.0]  # log-uniform multipliers of the base per entry
     chunk: PosInt = 16  # gain sets per evaluate call
+    compose: bool = False  # add the set composed of each input channel's best (search.py)
+    rounds: PosInt = 1  # rounds > 1: new samples around the best set so far, box shrunk
+    shrink: Annotated[float, Field(gt=0, le=1)] = 0.5  # round k's box: box ** (shrink ** k)
 
 
 class TuneConfig(_M):

@@ -21,10 +21,13 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["TERMS", "loss_terms", "weights"]
+__all__ = ["TERMS", "CHANNEL_OF_AXIS", "channel_losses", "loss_terms", "weights"]
 
 TERMS = ("position", "attitude", "effort", "chatter", "divergence")
 POS, ATT = np.array([0, 4, 5]), np.array([1, 2, 3])
+#: the input channel u1..u4 (0..3) that acts on each axis z, phi, theta, psi, x, y: z by the
+#: thrust u1, (phi, y) by the roll torque u2 (y through phi_d of Eq. 10), (theta, x) by u3
+CHANNEL_OF_AXIS = (0, 1, 2, 3, 2, 1)
 
 
 def weights(loss_cfg, dtype) -> dict:
@@ -59,3 +62,21 @@ def loss_terms(metrics: dict, w: dict, window: int = 0) -> dict:
     )
     terms["total"] = sum(terms[t] for t in TERMS)
     return terms
+
+
+def channel_losses(metrics: dict, w: dict, window: int = 0) -> jnp.ndarray:
+    """(G, 4): the loss of :func:`loss_terms` split by input channel u1..u4: channel j has
+    the weighted mean squares of its axes (:data:`CHANNEL_OF_AXIS`), its own ``rho_c`` and
+    ``rho_tv`` terms (``rho_u`` likewise) and a quarter of the divergence term (a set that
+    diverges anywhere carries it on every channel). Summed over j, equal to ``total``."""
+    ms = jnp.mean(metrics["ms"][:, :, window] * w["q"], 1)  # (G, 6)
+    onehot = jnp.asarray(np.eye(4)[list(CHANNEL_OF_AXIS)], ms.dtype)  # (6, 4)
+    track = ms @ onehot
+    per_input = (
+        jnp.mean(metrics["effort"][:, :, window] * w["rho_u"], 1)
+        + jnp.mean(metrics["du_ms"][:, :, window] * w["rho_c"], 1)
+        + w["rho_tv"]
+        * jnp.maximum(jnp.mean(metrics["chattering"][:, :, window], 1) - w["tv_free"], 0.0)
+    )
+    div = w["rho_d"] * jnp.mean(metrics["divergence_penalty"][:, :, window], 1)
+    return track + per_input + div[:, None] / 4

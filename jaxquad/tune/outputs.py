@@ -48,8 +48,20 @@ def write_csv(path: Path, columns, rows) -> None:
     atomic_write(path, "\n".join(body) + "\n")
 
 
+def _finite(x):
+    """Strict JSON: a non-finite float (e.g. the improvement of a term that is 0 for both
+    gain sets) becomes ``null``."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    if isinstance(x, float | np.floating) and not np.isfinite(x):
+        return None
+    return x
+
+
 def write_json(path: Path, obj) -> None:
-    atomic_write(path, json.dumps(obj, indent=2, allow_nan=True) + "\n")
+    atomic_write(path, json.dumps(_finite(obj), indent=2, allow_nan=False) + "\n")
 
 
 def _png(fig, path: Path) -> None:

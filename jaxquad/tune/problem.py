@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 import jaxquad as jq
-from jaxquad.tune.loss import loss_terms, weights
+from jaxquad.tune.loss import channel_losses, loss_terms, weights
 from jaxquad.tune.params import GainSpace, gain_space
 
 __all__ = ["Problem", "make_problem", "objective"]
@@ -55,13 +55,17 @@ def make_problem(cfg) -> Problem:
     )
 
 
-def objective(problem: Problem, params, scenario, theta, seeds):
+def objective(problem: Problem, params, scenario, theta, seeds, channels: bool = False):
     """``(sum_k total_k, terms)``: the loss terms (each (K,)) of the K starts ``theta``
-    (K, n) on the training ``seeds`` (S,); differentiable in ``theta``."""
+    (K, n) on the training ``seeds`` (S,); differentiable in ``theta``. ``channels``: also
+    ``terms["channels"]`` (K, 4), the loss split by input channel
+    (:func:`~jaxquad.tune.loss.channel_losses`)."""
     gains = problem.space.from_log(theta, params.gains)
     m = jq.evaluate(
         problem.controller, params, scenario, seeds, gains, family=problem.family, cfg=problem.sim
     )
     terms = loss_terms(m, problem.weights)
     terms["diverged"] = jnp.sum(m["diverged"], 1)
+    if channels:
+        terms["channels"] = channel_losses(m, problem.weights)
     return jnp.sum(terms["total"]), terms

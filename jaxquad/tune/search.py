@@ -1,6 +1,12 @@
 """Random search (``method = "random"``, and ``starts.init = "random"``'s initialiser): gain
 sets log-uniform in a box around the base, evaluated forward on the training seeds of
-iteration 0, the best few re-ranked on validation."""
+iteration 0, the best few re-ranked on validation.
+
+``random.compose``: the closed loop is nearly separable by input channel (z by u1; phi and y
+by u2; theta and x by u3; psi by u4), so the search also scores every set per channel
+(:func:`~jaxquad.tune.loss.channel_losses`) and adds one composed set: each channel's gains
+from the set that was best for that channel. It is evaluated like the others (the coupling
+through thrust and yaw is in its score), and ranked with them."""
 
 from __future__ import annotations
 
@@ -12,10 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxquad.tune.loop import TuneResult, columns, train_seeds, val_seeds
-from jaxquad.tune.loss import TERMS
+from jaxquad.tune.loss import CHANNEL_OF_AXIS, TERMS
 from jaxquad.tune.problem import Problem, objective
 
-__all__ = ["Ranking", "rank_random", "run_random"]
+__all__ = ["Ranking", "compose", "rank_random", "run_random"]
 
 
 class Ranking(NamedTuple):
@@ -28,40 +34,78 @@ class Ranking(NamedTuple):
 def rank_random(cfg, problem: Problem, progress=None) -> Ranking:
     """Sample ``random.samples`` sets (plus the base, row 0) log-uniform in ``random.box`` x
     base, score them on ``train_seeds(cfg, 0)`` in chunks of ``random.chunk`` (one compiled
-    program). The rng is ``cfg.seed``: the same config gives the same sets."""
+    program). The rng is ``cfg.seed``: the same config gives the same sets. With
+    ``random.compose`` the composed set (module docstring) follows. With ``random.rounds`` =
+    R > 1, rounds k = 1..R-1 sample ``random.samples`` more sets around the best set so far
+    (multipliers in ``box ** (shrink ** k)``), each followed by a composed set over every
+    set so far."""
     r, space = cfg.random, problem.space
     base = space.to_log(problem.params.gains)
     rng = np.random.default_rng(cfg.seed)
     lo, hi = np.log(r.box)
-    thetas = base + rng.uniform(lo, hi, size=(r.samples, space.size))
-    thetas = np.clip(np.concatenate([base[None], thetas]), space.log_lo, space.log_hi)
-    n = len(thetas)
-    pad = -(-n // r.chunk) * r.chunk
-    thetas_p = np.concatenate([thetas, np.repeat(thetas[-1:], pad - n, 0)])
+    first = base + rng.uniform(lo, hi, size=(r.samples, space.size))
+    first = np.clip(np.concatenate([base[None], first]), space.log_lo, space.log_hi)
     p, sc = problem.params, problem.scenario
-    f = jax.jit(lambda th, s, p, sc: objective(problem, p, sc, th, s)[1])
+    f = jax.jit(lambda th, s, p, sc: objective(problem, p, sc, th, s, channels=r.compose)[1])
     seeds = jnp.asarray(train_seeds(cfg, 0))
     t0 = time.perf_counter()
-    x0 = jnp.asarray(thetas_p[: r.chunk], problem.dtype)
+    x0 = jnp.asarray(_pad(first[: r.chunk], r.chunk), problem.dtype)
     f = f.lower(x0, seeds, p, sc).compile()
     timings = [(-1, time.perf_counter() - t0)]
     rows, totals, all_terms = [], [], []
-    for c in range(0, pad, r.chunk):
+    thetas = np.zeros((0, space.size))
+    per_round = -(-r.samples // r.chunk)
+    n_chunks = -(-(r.samples + 1) // r.chunk) + (r.rounds - 1) * per_round + r.rounds * r.compose
+
+    def score(c, x, real):
+        """Score chunk ``c`` (rows ``x``, the first ``real`` of them not padding)."""
         t1 = time.perf_counter()
-        terms = f(jnp.asarray(thetas_p[c : c + r.chunk], problem.dtype), seeds, p, sc)
-        terms = {k: np.asarray(v, np.float64) for k, v in terms.items()}
+        terms = f(jnp.asarray(x, problem.dtype), seeds, p, sc)
+        terms = {k: np.asarray(v, np.float64)[:real] for k, v in terms.items()}
         all_terms.append(terms)
         totals.append(np.where(np.isfinite(terms["total"]), terms["total"], np.inf))
-        tot = np.concatenate(totals)[:n]
+        tot = np.concatenate(totals)
         b = int(np.argmin(tot))
         bt = {k: np.concatenate([a[k] for a in all_terms])[b] for k in terms}
-        row = [c // r.chunk, b, *(bt[t] for t in TERMS), bt["total"], 0.0, 0.0]
+        row = [c, b, *(bt[t] for t in TERMS), bt["total"], 0.0, 0.0]
         row += [bt["diverged"], np.nan, np.median(tot), *np.exp(thetas[b])]
         rows.append(np.asarray(row, np.float64))
-        timings.append((c // r.chunk, time.perf_counter() - t1))
+        timings.append((c, time.perf_counter() - t1))
         if progress is not None:
-            progress(c // r.chunk, pad // r.chunk, bt["total"], np.nan)
-    return Ranking(thetas, np.concatenate(totals)[:n], rows, timings)
+            progress(c, n_chunks, bt["total"], np.nan)
+
+    def score_sets(new):
+        nonlocal thetas
+        thetas = np.concatenate([thetas, new])
+        for c in range(0, len(new), r.chunk):
+            x = new[c : c + r.chunk]
+            score(len(rows), _pad(x, r.chunk), len(x))
+
+    score_sets(first)
+    for k in range(1, r.rounds + 1):
+        if r.compose:
+            ch = np.concatenate([a["channels"] for a in all_terms])
+            score_sets(compose(thetas, ch, space.entries)[None])
+        if k < r.rounds:
+            centre = thetas[int(np.argmin(np.concatenate(totals)))]
+            shrunk = np.log(r.box) * r.shrink**k
+            new = centre + rng.uniform(shrunk[0], shrunk[1], size=(r.samples, space.size))
+            score_sets(np.clip(new, space.log_lo, space.log_hi))
+    return Ranking(thetas, np.concatenate(totals), rows, timings)
+
+
+def _pad(x: np.ndarray, size: int) -> np.ndarray:
+    """``x`` (m, n) with its last row repeated to ``size`` rows (one compiled shape)."""
+    return np.concatenate([x, np.repeat(x[-1:], size - len(x), 0)])
+
+
+def compose(thetas: np.ndarray, channel_loss: np.ndarray, entries) -> np.ndarray:
+    """(n,): entry j of the set whose channel loss is lowest on the channel of entry j's
+    axis (:data:`~jaxquad.tune.loss.CHANNEL_OF_AXIS`). ``thetas`` (N, n), ``channel_loss``
+    (N, 4) (non-finite: never picked), ``entries`` the (field, axis) of each column."""
+    best = np.argmin(np.where(np.isfinite(channel_loss), channel_loss, np.inf), 0)
+    channel = [CHANNEL_OF_AXIS[i] for _, i in entries]
+    return thetas[best[channel], np.arange(thetas.shape[1])]
 
 
 def run_random(cfg, problem: Problem, progress=None) -> TuneResult:
