@@ -44,21 +44,28 @@ def weights(loss_cfg, dtype) -> dict:
     )
 
 
+def _weighted(metrics: dict, w: dict, window: int) -> dict:
+    """The weighted pieces both splits of the loss are sums of: ``wq`` (G, S, 6) and
+    ``effort``, ``du`` (G, S, 4) per seed; ``hinge`` (G, 4) and ``divergence`` (G,)."""
+    return dict(
+        wq=metrics["ms"][:, :, window] * w["q"],
+        effort=metrics["effort"][:, :, window] * w["rho_u"],
+        du=metrics["du_ms"][:, :, window] * w["rho_c"],
+        hinge=w["rho_tv"]
+        * jnp.maximum(jnp.mean(metrics["chattering"][:, :, window], 1) - w["tv_free"], 0.0),
+        divergence=w["rho_d"] * jnp.mean(metrics["divergence_penalty"][:, :, window], 1),
+    )
+
+
 def loss_terms(metrics: dict, w: dict, window: int = 0) -> dict:
     """Terms (each shape (G,)) and ``total`` of metrics with leading axes (G, S)."""
-    ms = metrics["ms"][:, :, window]  # (G, S, 6)
-    wq = ms * w["q"]
+    pc = _weighted(metrics, w, window)
     terms = dict(
-        position=jnp.mean(jnp.sum(wq[..., POS], -1), 1),
-        attitude=jnp.mean(jnp.sum(wq[..., ATT], -1), 1),
-        effort=jnp.mean(jnp.sum(metrics["effort"][:, :, window] * w["rho_u"], -1), 1),
-        chatter=jnp.mean(jnp.sum(metrics["du_ms"][:, :, window] * w["rho_c"], -1), 1)
-        + jnp.sum(
-            w["rho_tv"]
-            * jnp.maximum(jnp.mean(metrics["chattering"][:, :, window], 1) - w["tv_free"], 0.0),
-            -1,
-        ),
-        divergence=w["rho_d"] * jnp.mean(metrics["divergence_penalty"][:, :, window], 1),
+        position=jnp.mean(jnp.sum(pc["wq"][..., POS], -1), 1),
+        attitude=jnp.mean(jnp.sum(pc["wq"][..., ATT], -1), 1),
+        effort=jnp.mean(jnp.sum(pc["effort"], -1), 1),
+        chatter=jnp.mean(jnp.sum(pc["du"], -1), 1) + jnp.sum(pc["hinge"], -1),
+        divergence=pc["divergence"],
     )
     terms["total"] = sum(terms[t] for t in TERMS)
     return terms
@@ -69,14 +76,8 @@ def channel_losses(metrics: dict, w: dict, window: int = 0) -> jnp.ndarray:
     the weighted mean squares of its axes (:data:`CHANNEL_OF_AXIS`), its own ``rho_c`` and
     ``rho_tv`` terms (``rho_u`` likewise) and a quarter of the divergence term (a set that
     diverges anywhere carries it on every channel). Summed over j, equal to ``total``."""
-    ms = jnp.mean(metrics["ms"][:, :, window] * w["q"], 1)  # (G, 6)
-    onehot = jnp.asarray(np.eye(4)[list(CHANNEL_OF_AXIS)], ms.dtype)  # (6, 4)
-    track = ms @ onehot
-    per_input = (
-        jnp.mean(metrics["effort"][:, :, window] * w["rho_u"], 1)
-        + jnp.mean(metrics["du_ms"][:, :, window] * w["rho_c"], 1)
-        + w["rho_tv"]
-        * jnp.maximum(jnp.mean(metrics["chattering"][:, :, window], 1) - w["tv_free"], 0.0)
-    )
-    div = w["rho_d"] * jnp.mean(metrics["divergence_penalty"][:, :, window], 1)
-    return track + per_input + div[:, None] / 4
+    pc = _weighted(metrics, w, window)
+    wq = jnp.mean(pc["wq"], 1)  # (G, 6)
+    onehot = jnp.asarray(np.eye(4)[list(CHANNEL_OF_AXIS)], wq.dtype)  # (6, 4)
+    per_input = jnp.mean(pc["effort"], 1) + jnp.mean(pc["du"], 1) + pc["hinge"]
+    return wq @ onehot + per_input + pc["divergence"][:, None] / 4
