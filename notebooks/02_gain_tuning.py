@@ -27,9 +27,10 @@
 #
 # **Size knob.** `JAXQUAD_FAST=1` (the test suite) runs 3 iterations on 0.3-s rollouts
 # with a handful of seeds: it checks that the notebook runs, the numbers mean nothing. The
-# full size (a 31-set random search, then 12 Adam iterations of 3 starts on 10-s training
-# rollouts, 32 held-out seeds of 80 s) takes several minutes per controller on a 2-core
-# machine, a good part of it compiling the gradient of the closed loop once.
+# full size (a 63-set random search with per-channel composition, then 8 Adam iterations
+# of 2 starts on 10-s training rollouts, each with a per-channel line search; 32 held-out
+# seeds of 80 s) takes several minutes per controller on a 2-core machine, a good part of
+# it compiling the gradient of the closed loop once.
 #
 # Everything is float32 (the tuner's default): no global JAX setting is changed.
 
@@ -58,10 +59,14 @@ FAST = os.environ.get("JAXQUAD_FAST") == "1"
 #   (`init = "random"`, the full-size setting: gradient steps alone move slowly on this
 #   landscape, random search finds good basins, the gradient refines them), each with its
 #   own learning rate; each iteration is one compiled `value_and_grad` over starts x seeds.
+# * `optimizer.line_search`: the Adam update is tried at several multipliers (forward
+#   only, same seeds) and, with `per_channel`, each input channel's gains move by the
+#   multiplier best for that channel's part of the loss.
 # * `train`: each iteration draws fresh seeds of the disturbance family (gusts,
 #   turbulence, mass and inertia variations) and rolls out `duration` seconds; the loss is
-#   the weighted mean-square error over `window` plus an input-increment penalty
-#   (`rho_c`, against chattering) and a smooth divergence penalty (`rho_d`).
+#   the weighted mean-square error over `window` plus a chattering penalty (`rho_tv`: the
+#   chattering index of u2..u4 above Table 2's on the same seeds, `tv_relative`) and a
+#   smooth divergence penalty (`rho_d`).
 # * `validation`: every few iterations each start is scored on fixed validation seeds;
 #   the best validated iterate is the result.
 # * `heldout`: tuned and starting gains are then compared on other seeds, over the full
@@ -78,9 +83,14 @@ if FAST:
     )
 else:  # the recipe of sweeps/tune_lambda_gamma.toml on a smaller budget (10-s rollouts)
     size = dict(
-        starts={"count": 3, "init": "random", "learning_rates": [0.04, 0.04, 0.08]},
-        random={"samples": 31, "box": [0.25, 4.0], "chunk": 16},
-        optimizer={"iterations": 12, "learning_rate": 0.06, "schedule": "cosine", "decay": 0.2},
+        starts={"count": 2, "table2": False, "init": "random"},
+        random={"samples": 63, "box": [0.25, 4.0], "chunk": 16, "compose": True},
+        optimizer={
+            "iterations": 8,
+            "learning_rate": 0.05,
+            "line_search": [0.0, 0.5, 1.0, 2.0, 4.0],
+            "per_channel": True,
+        },
         train={"duration": 10.0, "window": [5.0, 10.0], "seeds": 8},
         validation={"seeds": 8, "every": 4},
         heldout={"seeds": 32, "duration": 80.0, "window": [10.0, 80.0], "chunk": 16},
@@ -88,7 +98,13 @@ else:  # the recipe of sweeps/tune_lambda_gamma.toml on a smaller budget (10-s r
 common = dict(
     dtype="float32",
     seed=0,
-    loss={"q": [1.0, 0.1, 0.1, 0.1, 1.0, 1.0], "rho_c": [0.0, 300.0, 300.0, 300.0], "rho_d": 1.0},
+    loss={
+        "q": [1.0, 0.1, 0.1, 0.1, 1.0, 1.0],
+        "rho_tv": [0.0, 5e-2, 5e-2, 5e-2],
+        "tv_free": [0.0, 1.0, 1.0, 1.0],
+        "tv_relative": True,
+        "rho_d": 1.0,
+    },
     **size,
 )
 ptcm_cfg = jt.parse_tune_config(
@@ -259,7 +275,8 @@ fig.tight_layout()
 # Reading the result: the tuner buys tracking with input activity unless the loss says
 # otherwise (`rho_c` on squared input increments, `rho_tv` / `tv_free` on the chattering
 # index itself, a soft constraint). The full recipe, `sweeps/tune_lambda_gamma.toml`
-# (20-s rollouts, 24 iterations, 64 held-out seeds), and what it gives against a random
+# (a 2 x 191-set composed random search, then 10 line-searched Adam iterations on 20-s
+# rollouts, validation on 80 s, 64 held-out seeds), and what it gives against a random
 # search of the same wall time are in docs/tuning.md, "Measured". Tuning is no guarantee,
 # which is why the result is the best *validated* iterate and the held-out seeds are
 # separate.

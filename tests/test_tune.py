@@ -165,6 +165,11 @@ def test_resume_after_kill_is_bit_identical(tmp_path):
         ({"loss": {"q": [1.0, 1.0, 1.0]}}, "loss.q"),
         ({"random": {"box": [0.0, 4.0]}}, "random.box"),
         ({"heldout": {"ci": 1.5}}, "heldout.ci"),
+        ({"optimizer": {"per_channel": True}}, "optimizer.per_channel"),
+        ({"validation": {"window": [0.2, 0.9]}}, "validation.window"),
+        ({"validation": {"duration": 1.0, "window": [0.5, 1.5]}}, "validation.window"),
+        ({"optimizer": {"line_search": [0.0, 1.0, 1.0]}}, "optimizer.line_search"),
+        ({"optimizer": {"line_search": [-1.0, 1.0]}}, "optimizer.line_search.0"),
     ],
 )
 def test_bad_config_exits_2_naming_the_field(tmp_path, capsys, changes, field):
@@ -362,3 +367,58 @@ def test_random_rounds_and_composition_on_the_smoke_problem():
     centre = rk.thetas[int(np.argmin(tot[:7]))]
     d = rk.thetas[7:12] - centre
     assert np.all(np.abs(d) <= np.log(4.0) * 0.5 + 1e-12) and np.abs(d).max() > 0.1
+
+
+@pytest.mark.parametrize("per_channel", [False, True])
+def test_line_search_picks_the_brute_force_best_multiplier(f64_problem, per_channel):
+    """``loop.line_search`` against a by-hand search: each candidate theta + a * upd
+    evaluated on its own, the best multiplier by total loss (or per input channel, each
+    entry moved by its channel's best multiplier). Start 1 diverges: its finite
+    candidates still rank."""
+    from jaxquad.tune.loop import line_search
+    from jaxquad.tune.loss import CHANNEL_OF_AXIS
+
+    pb, theta, f, G = f64_problem
+    seeds = jnp.arange(1000, 1002)
+    alphas = (0.0, 0.5, 2.0)
+    upd = -0.05 * np.sign(G)
+    new, mult = jax.jit(
+        lambda th, u: line_search(pb, pb.params, pb.scenario, th, u, seeds, alphas, per_channel)
+    )(theta, upd)
+    channel = np.array([CHANNEL_OF_AXIS[i] for _, i in pb.space.entries])
+    for k in range(2):
+        cand = [np.clip(theta[k] + a * upd[k], pb.space.log_lo, pb.space.log_hi) for a in alphas]
+        terms = [objective(pb, pb.params, pb.scenario, c[None], seeds, True)[1] for c in cand]
+        if per_channel:
+            score = np.array([np.asarray(t["channels"][0]) for t in terms])  # (A, 4)
+        else:
+            score = np.array([[float(t["total"][0])] * 4 for t in terms])
+        pick = np.argmin(score, 0)
+        assert len(set(pick)) > 1 or not per_channel or k == 1  # the split does something
+        want = np.array([cand[pick[channel[j]]][j] for j in range(len(channel))])
+        np.testing.assert_array_equal(np.asarray(new[k]), want)
+        np.testing.assert_array_equal(np.asarray(mult[k]), np.asarray(alphas)[pick])
+
+
+def test_relative_chattering_allowance_is_the_base_index_on_the_same_seeds(f64_problem):
+    """``loss.tv_relative``: the hinge allowance is ``tv_free`` x the base gains' seed-mean
+    chattering index on the same seeds, i.e. the absolute hinge with that allowance computed
+    by a separate evaluation of the base gains; no gradient flows through the allowance."""
+    pb, theta, f, G = f64_problem
+    seeds = jnp.arange(1000, 1002)
+    m0 = jq.evaluate(
+        pb.controller, pb.params, pb.scenario, seeds,
+        jax.tree.map(lambda a: a[None], pb.params.gains), family=pb.family, cfg=pb.sim,
+    )  # fmt: skip
+    base_tv = np.mean(np.asarray(m0["chattering"])[0, :, 0], 0)
+    ratio = np.array([0.0, 0.8, 0.9, 1.1])
+    w = dict(pb.weights, rho_tv=jnp.asarray([0.0, 2.0, 3.0, 4.0]))
+    rel = pb._replace(weights=dict(w, tv_free=jnp.asarray(ratio)), tv_relative=True)
+    ab = pb._replace(weights=dict(w, tv_free=jnp.asarray(ratio * base_tv)))
+    fr = jax.jit(jax.value_and_grad(lambda t: objective(rel, pb.params, pb.scenario, t, seeds)[0]))
+    fa = jax.jit(jax.value_and_grad(lambda t: objective(ab, pb.params, pb.scenario, t, seeds)[0]))
+    (vr, gr), (va, ga) = fr(theta[:1]), fa(theta[:1])
+    # start 0 is the base: the 0.8 x allowance on u2 binds
+    assert float(vr) > float(f(theta)[1]["total"][0]) + 1e-6
+    np.testing.assert_allclose(float(vr), float(va), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(gr), np.asarray(ga), rtol=1e-9, atol=1e-15)

@@ -50,6 +50,10 @@ class Optimizer(_M):
     clip_norm: Pos = 1.0  # optax.clip_by_global_norm, per start
     iterations: NonNeg = 20
     checkpoint_every: PosInt = 5
+    # multipliers of the optax update tried each iteration, forward only, on that
+    # iteration's training seeds (the best is taken; include 0 to allow no step); [] = off
+    line_search: Annotated[list[Annotated[float, Field(ge=0)]], Field(max_length=16)] = []
+    per_channel: bool = False  # line search: pick the multiplier per input channel u1..u4
 
 
 class Train(_M):
@@ -66,6 +70,8 @@ class Validation(_M):
     seeds: PosInt = 16
     seed_start: NonNeg = 1_000_000
     every: PosInt = 5  # iterations between validations (best start, best iterate)
+    duration: Pos | None = None  # s; None: the training horizon
+    window: Pair | None = None  # loss window; None: the training window (or the 2nd half)
 
 
 class Loss(_M):
@@ -77,6 +83,9 @@ class Loss(_M):
     rho_tv: Weights4 = 0.0  # x max(0, seed-mean chattering index - tv_free) per input
     tv_free: Weights4 = 0.0  # chattering index allowed before rho_tv applies (TV / s)
     rho_d: Annotated[float, Field(ge=0)] = 1.0  # x divergence_penalty
+    # tv_free as a ratio to the base gains' chattering index on the same seeds and window
+    # (1 = "no more chattering than Table 2"), instead of an absolute TV / s
+    tv_relative: bool = False
 
 
 class Heldout(_M):
@@ -139,12 +148,23 @@ class TuneConfig(_M):
         for sec, pair in (("starts.perturb", self.starts.perturb), ("random.box", self.random.box)):
             if not 0 < pair[0] <= pair[1]:
                 raise _Field(sec, "must satisfy 0 < low <= high")
+        o = self.optimizer
+        if o.per_channel and not o.line_search:
+            raise _Field("optimizer.per_channel", "needs optimizer.line_search")
+        if len(set(o.line_search)) != len(o.line_search):
+            raise _Field("optimizer.line_search", "repeated multiplier")
         t = self.train
         if t.duration < t.dt:
             raise _Field("train.duration", f"must be at least one step (dt = {t.dt:g} s)")
         w = self.train_window
         if not 0 <= w[0] < w[1] <= t.duration:
             raise _Field("train.window", f"must satisfy 0 <= t0 < t1 <= duration = {t.duration:g}")
+        v, vw = self.validation, self.validation_window
+        if not 0 <= vw[0] < vw[1] <= self.validation_duration:
+            msg = f"must satisfy 0 <= t0 < t1 <= duration = {self.validation_duration:g}"
+            raise _Field("validation.window", msg)
+        if v.duration is not None and v.duration < t.dt:
+            raise _Field("validation.duration", f"must be at least one step (dt = {t.dt:g} s)")
         h = self.heldout
         if not 0 <= h.window[0] < h.window[1] <= h.duration:
             msg = f"must satisfy 0 <= t0 < t1 <= duration = {h.duration:g}"
@@ -178,6 +198,20 @@ class TuneConfig(_M):
         if self.train.window is None:
             return (self.train.duration / 2, self.train.duration)
         return tuple(self.train.window)
+
+    @property
+    def validation_duration(self) -> float:
+        v = self.validation.duration
+        return self.train.duration if v is None else v
+
+    @property
+    def validation_window(self) -> tuple[float, float]:
+        v = self.validation
+        if v.window is not None:
+            return tuple(v.window)
+        if v.duration is None:
+            return self.train_window
+        return (v.duration / 2, v.duration)
 
     def disturbance_family(self) -> jq.DisturbanceFamily:
         return jq.DisturbanceFamily.from_mapping(self.family)

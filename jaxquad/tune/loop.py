@@ -7,6 +7,15 @@ skipped and counted per start), times a per-start learning-rate multiplier (the
 "learning-rate sets": every optax optimizer here ends in a scale by its learning rate). The
 iterate is projected onto the log-space box after each step.
 
+With ``optimizer.line_search`` = (a_1..a_A) the step is a batched line search along that
+update: the A points ``theta + a_i * update`` are evaluated forward in the same compiled
+program, on the same training seeds (K x A x S lanes), and the best is the next iterate
+(a non-finite loss is never picked; include 0 to allow standing still).
+``optimizer.per_channel`` picks the multiplier per input channel instead, from the loss
+split by channel (:func:`~jaxquad.tune.loss.channel_losses`): the entries of the axes of
+channel j move by the multiplier that was best for channel j (the composition of
+:mod:`jaxquad.tune.search`, along a line).
+
 Training seeds of iteration ``i`` are ``seed_start + i S + arange(S)`` ("stream") or
 ``seed_start + arange(S)`` ("pool"): a function of the iteration only, so a resumed run sees
 exactly the seeds of an uninterrupted one. A checkpoint (atomic ``.npz``) holds the
@@ -26,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxquad.tune.loss import TERMS
+from jaxquad.tune.loss import CHANNEL_OF_AXIS, TERMS
 from jaxquad.tune.problem import Problem, objective
 
 __all__ = ["make_optimizer", "initial_thetas", "run_gradient", "TuneResult", "CHECKPOINT"]
@@ -136,13 +145,38 @@ def columns(space) -> tuple[str, ...]:
         "diverged",
         "val_total",
         "median_total",
+        *STEP_COLUMNS,
         *space.names,
     )
 
 
-def build(problem: Problem, opt: optax.GradientTransformation):
+#: history columns: the line-search multiplier taken per input channel (1 without one)
+STEP_COLUMNS = ("step_u1", "step_u2", "step_u3", "step_u4")
+
+
+def line_search(problem: Problem, params, scenario, theta, upd, seeds, alphas, per_channel):
+    """``(theta_next (K, n), multiplier (K, 4))``: the best of ``theta + a * upd`` over the
+    multipliers ``alphas`` (A,) on ``seeds``, by total loss or, ``per_channel``, per input
+    channel (each entry moves by its channel's best multiplier). Forward only."""
+    K, n = theta.shape
+    a = jnp.asarray(alphas, theta.dtype)
+    cand = problem.space.clip(theta[:, None] + a[None, :, None] * upd[:, None])  # (K, A, n)
+    _, t = objective(problem, params, scenario, cand.reshape(K * len(alphas), n), seeds, True)
+    if per_channel:
+        score = t["channels"].reshape(K, len(alphas), 4)
+    else:
+        score = jnp.repeat(t["total"].reshape(K, len(alphas), 1), 4, -1)
+    pick = jnp.argmin(jnp.where(jnp.isfinite(score), score, jnp.inf), 1)  # (K, 4)
+    channel = np.array([CHANNEL_OF_AXIS[i] for _, i in problem.space.entries])
+    idx = pick[:, channel]  # (K, n)
+    return jnp.take_along_axis(cand, idx[:, None, :], 1)[:, 0], a[pick]
+
+
+def build(problem: Problem, opt: optax.GradientTransformation, ocfg=None):
     """Jitted ``step(theta, opt_state, lr_mult, seeds, params, scenario)`` and
-    ``validate(theta, seeds, params, scenario)``."""
+    ``validate(theta, seeds, params, scenario)``; ``ocfg`` (the optimizer section) switches
+    on the line search."""
+    alphas = tuple(ocfg.line_search) if ocfg is not None else ()
 
     def step(theta, opt_state, lr_mult, seeds, params, scenario):
         (_, terms), g = jax.value_and_grad(
@@ -150,11 +184,16 @@ def build(problem: Problem, opt: optax.GradientTransformation):
         )(theta)
         gnorm = jax.vmap(_norm)(g)
         upd, opt_state = jax.vmap(opt.update)(g, opt_state, theta)
-        theta = problem.space.clip(theta + lr_mult[:, None].astype(theta.dtype) * upd)
-        return theta, opt_state, terms, gnorm
+        upd = lr_mult[:, None].astype(theta.dtype) * upd
+        if alphas:
+            args = (params, scenario, theta, upd, seeds, alphas, ocfg.per_channel)
+            theta, mult = line_search(problem, *args)
+        else:
+            theta, mult = problem.space.clip(theta + upd), jnp.ones((theta.shape[0], 4))
+        return theta, opt_state, terms, gnorm, mult
 
     def validate(theta, seeds, params, scenario):
-        return objective(problem, params, scenario, theta, seeds)[1]["total"]
+        return objective(problem, params, scenario, theta, seeds, sim=problem.val_sim)[1]["total"]
 
     return jax.jit(step), jax.jit(validate)
 
@@ -200,7 +239,7 @@ def run_gradient(
         opt_state = jax.tree.unflatten(tdef, saved)
         best_theta, best_val, val_latest = z["best_theta"], z["best_val"], z["val_latest"]
         rows = list(z["rows"])
-    step, validate = build(problem, opt)
+    step, validate = build(problem, opt, cfg.optimizer)
     p, sc = problem.params, problem.scenario
     vs = jnp.asarray(val_seeds(cfg))
     t0 = time.perf_counter()
@@ -222,13 +261,14 @@ def run_gradient(
             do_validate(theta)
         b = int(np.argmin(np.where(np.isfinite(val_latest), val_latest, np.inf)))
         theta_b = np.asarray(theta[b], np.float64)
-        theta, opt_state, terms, gnorm = step(
+        theta, opt_state, terms, gnorm, mult = step(
             theta, opt_state, lr_mult, jnp.asarray(train_seeds(cfg, it)), p, sc
         )
         terms = {k: np.asarray(v, np.float64) for k, v in terms.items()}
         skipped = np.asarray(opt_state.total_notfinite, np.float64)
         row = [it, b, *(terms[t][b] for t in TERMS), terms["total"][b], float(gnorm[b])]
         row += [skipped[b], terms["diverged"][b], val_latest[b], np.median(terms["total"])]
+        row += list(np.asarray(mult[b], np.float64))
         row += list(np.exp(np.clip(theta_b, problem.space.log_lo, problem.space.log_hi)))
         rows.append(np.asarray(row, np.float64))
         timings.append((it, time.perf_counter() - t1))

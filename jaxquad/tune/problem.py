@@ -25,6 +25,8 @@ class Problem(NamedTuple):
     sim: jq.SimConfig  # training rollout (one window: the loss window)
     weights: dict
     dtype: object
+    val_sim: jq.SimConfig  # validation rollout (forward only)
+    tv_relative: bool = False  # tv_free is a ratio to the base gains' chattering index
 
 
 def make_problem(cfg) -> Problem:
@@ -43,6 +45,9 @@ def make_problem(cfg) -> Problem:
         remat_block=block if 1 < block < n else 0,
     )
     dtype = jnp.float64 if cfg.dtype == "float64" else jnp.float32
+    val_sim = jq.SimConfig(
+        dt=t.dt, duration=cfg.validation_duration, windows=(cfg.validation_window,)
+    )
     return Problem(
         ctrl,
         params,
@@ -52,20 +57,31 @@ def make_problem(cfg) -> Problem:
         sim,
         weights(cfg.loss, dtype),
         dtype,
+        val_sim,
+        cfg.loss.tv_relative,
     )
 
 
-def objective(problem: Problem, params, scenario, theta, seeds, channels: bool = False):
+def objective(problem: Problem, params, scenario, theta, seeds, channels: bool = False, sim=None):
     """``(sum_k total_k, terms)``: the loss terms (each (K,)) of the K starts ``theta``
     (K, n) on the training ``seeds`` (S,); differentiable in ``theta``. ``channels``: also
     ``terms["channels"]`` (K, 4), the loss split by input channel
-    (:func:`~jaxquad.tune.loss.channel_losses`)."""
-    gains = problem.space.from_log(theta, params.gains)
-    m = jq.evaluate(
-        problem.controller, params, scenario, seeds, gains, family=problem.family, cfg=problem.sim
+    (:func:`~jaxquad.tune.loss.channel_losses`). ``sim``: another rollout than
+    ``problem.sim`` (validation). With ``problem.tv_relative`` the base gains run on the
+    same seeds too (forward only) and the chattering allowance is ``tv_free`` x their
+    seed-mean chattering index."""
+    sim = problem.sim if sim is None else sim
+    run = lambda g: jq.evaluate(  # noqa: E731
+        problem.controller, params, scenario, seeds, g, family=problem.family, cfg=sim
     )
-    terms = loss_terms(m, problem.weights)
+    m = run(problem.space.from_log(theta, params.gains))
+    w = problem.weights
+    if problem.tv_relative:
+        m0 = run(jax.tree.map(lambda a: a[None], params.gains))
+        base_tv = jax.lax.stop_gradient(jnp.mean(m0["chattering"][0, :, 0], 0))  # (4,)
+        w = dict(w, tv_free=w["tv_free"] * base_tv)
+    terms = loss_terms(m, w)
     terms["diverged"] = jnp.sum(m["diverged"], 1)
     if channels:
-        terms["channels"] = channel_losses(m, problem.weights)
+        terms["channels"] = channel_losses(m, w)
     return jnp.sum(terms["total"]), terms

@@ -68,7 +68,7 @@ def rank_random(cfg, problem: Problem, progress=None) -> Ranking:
         b = int(np.argmin(tot))
         bt = {k: np.concatenate([a[k] for a in all_terms])[b] for k in terms}
         row = [c, b, *(bt[t] for t in TERMS), bt["total"], 0.0, 0.0]
-        row += [bt["diverged"], np.nan, np.median(tot), *np.exp(thetas[b])]
+        row += [bt["diverged"], np.nan, np.median(tot), *[1.0] * 4, *np.exp(thetas[b])]
         rows.append(np.asarray(row, np.float64))
         timings.append((c, time.perf_counter() - t1))
         if progress is not None:
@@ -116,10 +116,12 @@ def run_random(cfg, problem: Problem, progress=None) -> TuneResult:
     r, thetas = cfg.random, rk.thetas
     p, sc = problem.params, problem.scenario
     top = np.argsort(rk.totals, kind="stable")[: min(cfg.starts.count, r.chunk)]
-    vt = np.concatenate([thetas[top], np.repeat(thetas[top[-1:]], r.chunk, 0)])[: r.chunk]
-    fv = jax.jit(lambda th, s, p, sc: objective(problem, p, sc, th, s)[1]["total"])
+    vt = thetas[top]  # its own compiled program (the validation rollout): no padding
+    fv = jax.jit(
+        lambda th, s, p, sc: objective(problem, p, sc, th, s, sim=problem.val_sim)[1]["total"]
+    )
     val = np.asarray(fv(jnp.asarray(vt, problem.dtype), jnp.asarray(val_seeds(cfg)), p, sc))
-    val = np.where(np.isfinite(val[: len(top)]), val[: len(top)], np.inf)
+    val = np.where(np.isfinite(val), val, np.inf)
     k = int(np.argmin(val))
     cols = columns(problem.space)
     return TuneResult(thetas[top[k]], int(top[k]), val, cols, np.stack(rk.rows), rk.timings)
