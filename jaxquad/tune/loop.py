@@ -35,8 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxquad.tune.loss import CHANNEL_OF_AXIS, TERMS
-from jaxquad.tune.problem import Problem, objective
+from jaxquad.tune.loss import TERMS, entry_channels
+from jaxquad.tune.problem import Problem, chattering_allowance, objective
 
 __all__ = ["make_optimizer", "initial_thetas", "run_gradient", "TuneResult", "CHECKPOINT"]
 
@@ -154,21 +154,24 @@ def columns(space) -> tuple[str, ...]:
 STEP_COLUMNS = ("step_u1", "step_u2", "step_u3", "step_u4")
 
 
-def line_search(problem: Problem, params, scenario, theta, upd, seeds, alphas, per_channel):
+def line_search(
+    problem: Problem, params, scenario, theta, upd, seeds, alphas, per_channel, tv_free=None
+):
     """``(theta_next (K, n), multiplier (K, 4))``: the best of ``theta + a * upd`` over the
     multipliers ``alphas`` (A,) on ``seeds``, by total loss or, ``per_channel``, per input
-    channel (each entry moves by its channel's best multiplier). Forward only."""
+    channel (each entry moves by its channel's best multiplier). Forward only. ``tv_free``:
+    the :func:`~jaxquad.tune.problem.chattering_allowance` of ``seeds`` if known."""
     K, n = theta.shape
     a = jnp.asarray(alphas, theta.dtype)
     cand = problem.space.clip(theta[:, None] + a[None, :, None] * upd[:, None])  # (K, A, n)
-    _, t = objective(problem, params, scenario, cand.reshape(K * len(alphas), n), seeds, True)
+    flat = cand.reshape(K * len(alphas), n)
+    _, t = objective(problem, params, scenario, flat, seeds, True, tv_free=tv_free)
     if per_channel:
         score = t["channels"].reshape(K, len(alphas), 4)
     else:
         score = jnp.repeat(t["total"].reshape(K, len(alphas), 1), 4, -1)
     pick = jnp.argmin(jnp.where(jnp.isfinite(score), score, jnp.inf), 1)  # (K, 4)
-    channel = np.array([CHANNEL_OF_AXIS[i] for _, i in problem.space.entries])
-    idx = pick[:, channel]  # (K, n)
+    idx = pick[:, entry_channels(problem.space.entries)]  # (K, n)
     return jnp.take_along_axis(cand, idx[:, None, :], 1)[:, 0], a[pick]
 
 
@@ -179,14 +182,16 @@ def build(problem: Problem, opt: optax.GradientTransformation, ocfg=None):
     alphas = tuple(ocfg.line_search) if ocfg is not None else ()
 
     def step(theta, opt_state, lr_mult, seeds, params, scenario):
+        tv_free = chattering_allowance(problem, params, scenario, seeds)  # once per step
         (_, terms), g = jax.value_and_grad(
-            lambda th: objective(problem, params, scenario, th, seeds), has_aux=True
+            lambda th: objective(problem, params, scenario, th, seeds, tv_free=tv_free),
+            has_aux=True,
         )(theta)
         gnorm = jax.vmap(_norm)(g)
         upd, opt_state = jax.vmap(opt.update)(g, opt_state, theta)
         upd = lr_mult[:, None].astype(theta.dtype) * upd
         if alphas:
-            args = (params, scenario, theta, upd, seeds, alphas, ocfg.per_channel)
+            args = (params, scenario, theta, upd, seeds, alphas, ocfg.per_channel, tv_free)
             theta, mult = line_search(problem, *args)
         else:
             theta, mult = problem.space.clip(theta + upd), jnp.ones((theta.shape[0], 4))

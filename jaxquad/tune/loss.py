@@ -21,13 +21,18 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["TERMS", "CHANNEL_OF_AXIS", "channel_losses", "loss_terms", "weights"]
+__all__ = ["TERMS", "CHANNEL_OF_AXIS", "channel_losses", "entry_channels", "loss_terms", "weights"]
 
 TERMS = ("position", "attitude", "effort", "chatter", "divergence")
 POS, ATT = np.array([0, 4, 5]), np.array([1, 2, 3])
 #: the input channel u1..u4 (0..3) that acts on each axis z, phi, theta, psi, x, y: z by the
 #: thrust u1, (phi, y) by the roll torque u2 (y through phi_d of Eq. 10), (theta, x) by u3
 CHANNEL_OF_AXIS = (0, 1, 2, 3, 2, 1)
+
+
+def entry_channels(entries) -> np.ndarray:
+    """(n,) the input channel of each (field, axis) decision variable."""
+    return np.array([CHANNEL_OF_AXIS[i] for _, i in entries], dtype=np.int32)
 
 
 def weights(loss_cfg, dtype) -> dict:

@@ -13,7 +13,7 @@ import jaxquad as jq
 from jaxquad.tune.loss import channel_losses, loss_terms, weights
 from jaxquad.tune.params import GainSpace, gain_space
 
-__all__ = ["Problem", "make_problem", "objective"]
+__all__ = ["Problem", "chattering_allowance", "make_problem", "objective"]
 
 
 class Problem(NamedTuple):
@@ -62,24 +62,38 @@ def make_problem(cfg) -> Problem:
     )
 
 
-def objective(problem: Problem, params, scenario, theta, seeds, channels: bool = False, sim=None):
+def chattering_allowance(problem: Problem, params, scenario, seeds, sim=None):
+    """(4,) the chattering index allowed per input before ``rho_tv`` applies: ``tv_free``,
+    or with ``problem.tv_relative`` ``tv_free`` x the base gains' seed-mean chattering index
+    on ``seeds`` (one forward rollout of the base gains; no gradient flows through it)."""
+    tv_free = problem.weights["tv_free"]
+    if not problem.tv_relative:
+        return tv_free
+    base = jax.tree.map(lambda a: a[None], params.gains)
+    m0 = jq.evaluate(
+        problem.controller, params, scenario, seeds, base, family=problem.family,
+        cfg=problem.sim if sim is None else sim,
+    )  # fmt: skip
+    return tv_free * jax.lax.stop_gradient(jnp.mean(m0["chattering"][0, :, 0], 0))
+
+
+def objective(
+    problem: Problem, params, scenario, theta, seeds, channels=False, sim=None, tv_free=None
+):
     """``(sum_k total_k, terms)``: the loss terms (each (K,)) of the K starts ``theta``
     (K, n) on the training ``seeds`` (S,); differentiable in ``theta``. ``channels``: also
     ``terms["channels"]`` (K, 4), the loss split by input channel
     (:func:`~jaxquad.tune.loss.channel_losses`). ``sim``: another rollout than
-    ``problem.sim`` (validation). With ``problem.tv_relative`` the base gains run on the
-    same seeds too (forward only) and the chattering allowance is ``tv_free`` x their
-    seed-mean chattering index."""
+    ``problem.sim`` (validation). ``tv_free``: :func:`chattering_allowance` of these seeds
+    when the caller already has it (computed here otherwise)."""
     sim = problem.sim if sim is None else sim
-    run = lambda g: jq.evaluate(  # noqa: E731
-        problem.controller, params, scenario, seeds, g, family=problem.family, cfg=sim
+    if tv_free is None:
+        tv_free = chattering_allowance(problem, params, scenario, seeds, sim)
+    gains = problem.space.from_log(theta, params.gains)
+    m = jq.evaluate(
+        problem.controller, params, scenario, seeds, gains, family=problem.family, cfg=sim
     )
-    m = run(problem.space.from_log(theta, params.gains))
-    w = problem.weights
-    if problem.tv_relative:
-        m0 = run(jax.tree.map(lambda a: a[None], params.gains))
-        base_tv = jax.lax.stop_gradient(jnp.mean(m0["chattering"][0, :, 0], 0))  # (4,)
-        w = dict(w, tv_free=w["tv_free"] * base_tv)
+    w = dict(problem.weights, tv_free=tv_free)
     terms = loss_terms(m, w)
     terms["diverged"] = jnp.sum(m["diverged"], 1)
     if channels:

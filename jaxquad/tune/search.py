@@ -18,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxquad.tune.loop import TuneResult, columns, train_seeds, val_seeds
-from jaxquad.tune.loss import CHANNEL_OF_AXIS, TERMS
-from jaxquad.tune.problem import Problem, objective
+from jaxquad.tune.loss import TERMS, entry_channels
+from jaxquad.tune.problem import Problem, chattering_allowance, objective
 
 __all__ = ["Ranking", "compose", "rank_random", "run_random"]
 
@@ -46,11 +46,12 @@ def rank_random(cfg, problem: Problem, progress=None) -> Ranking:
     first = base + rng.uniform(lo, hi, size=(r.samples, space.size))
     first = np.clip(np.concatenate([base[None], first]), space.log_lo, space.log_hi)
     p, sc = problem.params, problem.scenario
-    f = jax.jit(lambda th, s, p, sc: objective(problem, p, sc, th, s, channels=r.compose)[1])
+    f = jax.jit(lambda th, s, tv, p, sc: objective(problem, p, sc, th, s, r.compose, tv_free=tv)[1])
     seeds = jnp.asarray(train_seeds(cfg, 0))
     t0 = time.perf_counter()
+    tv = jax.jit(lambda s, p, sc: chattering_allowance(problem, p, sc, s))(seeds, p, sc)
     x0 = jnp.asarray(_pad(first[: r.chunk], r.chunk), problem.dtype)
-    f = f.lower(x0, seeds, p, sc).compile()
+    f = f.lower(x0, seeds, tv, p, sc).compile()
     timings = [(-1, time.perf_counter() - t0)]
     rows, totals, all_terms = [], [], []
     thetas = np.zeros((0, space.size))
@@ -60,7 +61,7 @@ def rank_random(cfg, problem: Problem, progress=None) -> Ranking:
     def score(c, x, real):
         """Score chunk ``c`` (rows ``x``, the first ``real`` of them not padding)."""
         t1 = time.perf_counter()
-        terms = f(jnp.asarray(x, problem.dtype), seeds, p, sc)
+        terms = f(jnp.asarray(x, problem.dtype), seeds, tv, p, sc)  # one allowance for all
         terms = {k: np.asarray(v, np.float64)[:real] for k, v in terms.items()}
         all_terms.append(terms)
         totals.append(np.where(np.isfinite(terms["total"]), terms["total"], np.inf))
@@ -104,8 +105,7 @@ def compose(thetas: np.ndarray, channel_loss: np.ndarray, entries) -> np.ndarray
     axis (:data:`~jaxquad.tune.loss.CHANNEL_OF_AXIS`). ``thetas`` (N, n), ``channel_loss``
     (N, 4) (non-finite: never picked), ``entries`` the (field, axis) of each column."""
     best = np.argmin(np.where(np.isfinite(channel_loss), channel_loss, np.inf), 0)
-    channel = [CHANNEL_OF_AXIS[i] for _, i in entries]
-    return thetas[best[channel], np.arange(thetas.shape[1])]
+    return thetas[best[entry_channels(entries)], np.arange(thetas.shape[1])]
 
 
 def run_random(cfg, problem: Problem, progress=None) -> TuneResult:
