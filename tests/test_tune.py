@@ -170,6 +170,7 @@ def test_resume_after_kill_is_bit_identical(tmp_path):
         ({"validation": {"duration": 1.0, "window": [0.5, 1.5]}}, "validation.window"),
         ({"optimizer": {"line_search": [0.0, 1.0, 1.0]}}, "optimizer.line_search"),
         ({"optimizer": {"line_search": [-1.0, 1.0]}}, "optimizer.line_search.0"),
+        ({"validation": {"max_chattering": [1.0, -1.0, 1.0, 1.0]}}, "validation.max_chattering.1"),
     ],
 )
 def test_bad_config_exits_2_naming_the_field(tmp_path, capsys, changes, field):
@@ -338,20 +339,31 @@ def test_example_tune_configs_parse(path):
         assert cfg.method == "random" and cfg.random.compose
 
 
-def test_random_rounds_and_composition_on_the_smoke_problem():
+@pytest.fixture(scope="module")
+def smoke_ranking():
+    """``(data, cfg, problem, ranking)``: ``rank_random`` on the smoke problem at 0.1 s, 5
+    samples x 2 rounds with composition (13 sets), 4 of them re-ranked on validation."""
+    from jaxquad.tune.search import rank_random
+
+    data = tomllib.loads(SMOKE.read_text())
+    data["train"] |= {"duration": 0.1, "window": [0.0, 0.1]}
+    data["random"] = {"samples": 5, "chunk": 4, "compose": True, "rounds": 2, "shrink": 0.5}
+    data["starts"] = {"count": 4}
+    data["method"] = "random"
+    cfg = parse_tune_config(data)
+    pb = make_problem(cfg)
+    return data, cfg, pb, rank_random(cfg, pb)
+
+
+def test_random_rounds_and_composition_on_the_smoke_problem(smoke_ranking):
     """``rank_random`` with ``compose`` and 2 rounds: the rows are round 1 (base + samples),
     the composed set, round 2 (inside the shrunk box around the best of what came before),
     the composed set over all; each composed row is ``compose`` of the rows before it, and
     every row's total is its own forward evaluation."""
     from jaxquad.tune.loop import train_seeds
-    from jaxquad.tune.search import compose, rank_random
+    from jaxquad.tune.search import compose
 
-    data = tomllib.loads(SMOKE.read_text())
-    data["train"] |= {"duration": 0.1, "window": [0.0, 0.1]}
-    data["random"] = {"samples": 5, "chunk": 4, "compose": True, "rounds": 2, "shrink": 0.5}
-    cfg = parse_tune_config(data)
-    pb = make_problem(cfg)
-    rk = rank_random(cfg, pb)
+    _, cfg, pb, rk = smoke_ranking
     n = pb.space.size
     assert rk.thetas.shape == (6 + 1 + 5 + 1, n) and rk.totals.shape == (13,)
     np.testing.assert_array_equal(rk.thetas[0], pb.space.to_log(pb.params.gains))
@@ -415,10 +427,53 @@ def test_relative_chattering_allowance_is_the_base_index_on_the_same_seeds(f64_p
     w = dict(pb.weights, rho_tv=jnp.asarray([0.0, 2.0, 3.0, 4.0]))
     rel = pb._replace(weights=dict(w, tv_free=jnp.asarray(ratio)), tv_relative=True)
     ab = pb._replace(weights=dict(w, tv_free=jnp.asarray(ratio * base_tv)))
-    fr = jax.jit(jax.value_and_grad(lambda t: objective(rel, pb.params, pb.scenario, t, seeds)[0]))
-    fa = jax.jit(jax.value_and_grad(lambda t: objective(ab, pb.params, pb.scenario, t, seeds)[0]))
-    (vr, gr), (va, ga) = fr(theta[:1]), fa(theta[:1])
+    # value and the derivative along the gradient's sign pattern (forward mode: a much
+    # smaller program to compile than value_and_grad, and a full-rank check of the hinge)
+    v = jnp.asarray(np.sign(G[:1]))
+
+    def jvp(q):
+        obj = lambda u: objective(q, pb.params, pb.scenario, u, seeds)[0]  # noqa: E731
+        return jax.jit(lambda t: jax.jvp(obj, (t,), (v,)))(theta[:1])
+
+    (vr, dr), (va, da) = jvp(rel), jvp(ab)
     # start 0 is the base: the 0.8 x allowance on u2 binds
     assert float(vr) > float(f(theta)[1]["total"][0]) + 1e-6
     np.testing.assert_allclose(float(vr), float(va), rtol=1e-12)
-    np.testing.assert_allclose(np.asarray(gr), np.asarray(ga), rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(float(dr), float(da), rtol=1e-9)
+
+
+def test_hard_chattering_limit_picks_the_best_feasible_set_by_hand(smoke_ranking, monkeypatch):
+    """``validation.max_chattering`` in random search: the top sets and the base gains
+    evaluated together by ``jq.evaluate`` on the validation seeds; a set whose seed-mean
+    chattering index exceeds ratio x the base's on any input is dropped, the best of the
+    rest wins. A limit that binds on the unconstrained winner moves the pick; a limit
+    nothing meets leaves the base gains."""
+    from jaxquad.tune import search
+    from jaxquad.tune.loop import feasible_loss, val_seeds
+    from jaxquad.tune.loss import loss_terms
+
+    data, cfg, pb, rk = smoke_ranking
+    monkeypatch.setattr(search, "rank_random", lambda *a, **k: rk)  # the same ranking
+    top = np.argsort(rk.totals, kind="stable")[:4]
+    sets = np.concatenate([rk.thetas[:1], rk.thetas[top]])  # the base, then the top 4
+    g = pb.space.from_log(jnp.asarray(sets, pb.dtype), pb.params.gains)
+    vs = jnp.asarray(val_seeds(cfg))
+    m = jq.evaluate(pb.controller, pb.params, pb.scenario, vs, g, family=pb.family,
+                    cfg=pb.val_sim)  # fmt: skip
+    tots = np.asarray(loss_terms(m, pb.weights)["total"], np.float64)[1:]
+    ch = np.mean(np.asarray(m["chattering"], np.float64)[:, :, 0], 1)  # (5, 4)
+    ratios = ch[1:] / ch[0]
+    free = int(np.argmin(tots))
+    # a limit on u2..u4 just below the unconstrained winner's worst ratio there
+    lim = float(np.max(ratios[free, 1:])) * 0.999
+    ok = np.all(ratios[:, 1:] <= lim, 1)
+    assert ok.any() and not ok[free], "pick a seed/box where the limit binds"
+    want = top[np.argmin(np.where(ok, tots, np.inf))]
+    data = dict(data, validation={**data["validation"], "max_chattering": [1e9, lim, lim, lim]})
+    res = search.run_random(parse_tune_config(data), pb)
+    assert res.start == want != top[free]
+    np.testing.assert_array_equal(res.theta, rk.thetas[want])
+    np.testing.assert_allclose(res.val_loss, np.where(ok, tots, np.inf), rtol=1e-6)
+    # nothing feasible: inf everywhere, and run_random falls back to row 0 (the base)
+    assert not np.isfinite(feasible_loss(tots, ch[1:], np.zeros(4))).any()
+    np.testing.assert_array_equal(feasible_loss(tots, ch[1:], None), tots)

@@ -58,9 +58,12 @@ def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=N
         summary["seconds"] = time.perf_counter() - t0
     if out is not None:
         hist(res.columns, res.rows)
-        val = res.val_loss[min(res.start, len(res.val_loss) - 1)]
-        header = f"jaxquad tune ({cfg.controller}, {cfg.method}): start {res.start}, "
-        header += f"validation loss {val:.6g}"
+        header = f"jaxquad tune ({cfg.controller}, {cfg.method}): "
+        if np.isfinite(res.val_loss).any():
+            val = float(np.min(res.val_loss))
+            header += f"start {res.start}, validation loss {val:.6g}"
+        else:
+            header += "no set met validation.max_chattering (or all diverged): base gains"
         outputs.atomic_write(out / "gains.toml", outputs.gains_toml(cfg.controller, tuned, header))
         outputs.write_csv(out / "timings.csv", ("iteration", "seconds"), res.timings)
         if len(res.rows):

@@ -47,6 +47,7 @@ def run(args) -> int:
     out = Path(args.out)
     _check_out(out, args.resume)
 
+    import numpy as np
     from tqdm import tqdm
 
     from jaxquad.tune.api import tune
@@ -70,6 +71,9 @@ def run(args) -> int:
     res = tune(cfg, out, resume=args.resume, progress=progress)
     if bar is not None:
         bar.close()
+    if not np.isfinite(res.result.val_loss).any():
+        why = "met validation.max_chattering" if cfg.validation.max_chattering else "stayed finite"
+        print(f"warning: no set {why} on the validation seeds: the result is the base gains")
     summary = res.heldout
     if summary is not None:
         ci = summary["tracking_improvement_ci"]

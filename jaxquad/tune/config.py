@@ -72,6 +72,10 @@ class Validation(_M):
     every: PosInt = 5  # iterations between validations (best start, best iterate)
     duration: Pos | None = None  # s; None: the training horizon
     window: Pair | None = None  # loss window; None: the training window (or the 2nd half)
+    # hard chattering limit per input u1..u4, as a ratio to the base gains' seed-mean index
+    # on the validation seeds and window: a set over it on any input is never picked
+    # (validation loss inf; the base gains are returned if no set meets it). None: off
+    max_chattering: Weights4 | None = None
 
 
 class Loss(_M):
@@ -230,7 +234,10 @@ def parse_tune_config(data: dict) -> TuneConfig:
     try:
         return TuneConfig.model_validate(data)
     except ValidationError as err:
-        e = err.errors()[0]
+        errs = err.errors()
+        # a union (scalar | list) reports one error per member: prefer one that is not
+        # "wrong type", i.e. the member the input was meant for ("[1, -1, 1, 1]": the list)
+        e = next((x for x in errs if not x["type"].endswith(("_type", "_parsing"))), errs[0])
         msg = e["msg"].removeprefix("Value error, ")
         if msg.startswith("config field "):
             raise jq.ConfigError(msg) from None

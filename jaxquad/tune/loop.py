@@ -36,7 +36,7 @@ import numpy as np
 import optax
 
 from jaxquad.tune.loss import TERMS, entry_channels
-from jaxquad.tune.problem import Problem, chattering_allowance, objective
+from jaxquad.tune.problem import Problem, base_chattering, chattering_allowance, objective
 
 __all__ = ["make_optimizer", "initial_thetas", "run_gradient", "TuneResult", "CHECKPOINT"]
 
@@ -53,7 +53,7 @@ def _norm(g):
 
 class TuneResult(NamedTuple):
     theta: np.ndarray  # (n,) best log-gains (validation)
-    start: int  # index of the winning start
+    start: int  # index of the winning start (-1: the base gains, no set met the limit)
     val_loss: np.ndarray  # (K,) best validation loss of each start
     columns: tuple[str, ...]  # history.csv header
     rows: np.ndarray  # (iterations, len(columns)) float64
@@ -134,6 +134,28 @@ def val_seeds(cfg) -> np.ndarray:
     return np.arange(v.seed_start, v.seed_start + v.seeds, dtype=np.int32)
 
 
+def chattering_limit(cfg, problem: Problem) -> np.ndarray | None:
+    """(4,) the largest seed-mean chattering index of u1..u4 a set may have on the
+    validation seeds and window: ``validation.max_chattering`` x the base gains' index
+    there (one forward rollout of the base gains); None when the limit is off."""
+    ratio = cfg.validation.max_chattering
+    if ratio is None:
+        return None
+    f = jax.jit(lambda s, p, sc: base_chattering(problem, p, sc, s, problem.val_sim))
+    base = np.asarray(f(jnp.asarray(val_seeds(cfg)), problem.params, problem.scenario))
+    return np.broadcast_to(np.asarray(ratio, np.float64), (4,)) * base
+
+
+def feasible_loss(total, chattering, limit) -> np.ndarray:
+    """(K,) validation loss: ``total`` where it is finite and, with a ``limit`` (4,), every
+    input's ``chattering`` (K, 4) is within it; inf elsewhere (never picked)."""
+    total = np.asarray(total, np.float64)
+    ok = np.isfinite(total)
+    if limit is not None:
+        ok &= np.all(np.asarray(chattering, np.float64) <= limit, 1)
+    return np.where(ok, total, np.inf)
+
+
 def columns(space) -> tuple[str, ...]:
     return (
         "iteration",
@@ -198,7 +220,8 @@ def build(problem: Problem, opt: optax.GradientTransformation, ocfg=None):
         return theta, opt_state, terms, gnorm, mult
 
     def validate(theta, seeds, params, scenario):
-        return objective(problem, params, scenario, theta, seeds, sim=problem.val_sim)[1]["total"]
+        t = objective(problem, params, scenario, theta, seeds, sim=problem.val_sim)[1]
+        return t["total"], t["chattering"]
 
     return jax.jit(step), jax.jit(validate)
 
@@ -250,11 +273,12 @@ def run_gradient(
     t0 = time.perf_counter()
     step = step.lower(theta, opt_state, lr_mult, jnp.asarray(train_seeds(cfg, 0)), p, sc).compile()
     validate = validate.lower(theta, vs, p, sc).compile()
+    limit = chattering_limit(cfg, problem)
     timings.append((-1, time.perf_counter() - t0))
 
     def do_validate(theta):
         nonlocal best_theta, best_val, val_latest
-        val_latest = np.asarray(validate(theta, vs, p, sc), np.float64)
+        val_latest = feasible_loss(*validate(theta, vs, p, sc), limit)
         better = np.isfinite(val_latest) & (val_latest < best_val)
         best_val = np.where(better, val_latest, best_val)
         best_theta = np.where(better[:, None], np.asarray(theta), best_theta)
@@ -294,9 +318,12 @@ def run_gradient(
             if on_rows is not None:
                 on_rows(cols, np.stack(rows))
     do_validate(theta)  # the final iterate competes too
-    k = int(np.argmin(best_val)) if np.isfinite(best_val).any() else 0
+    if np.isfinite(best_val).any():
+        k, theta_k = int(np.argmin(best_val)), best_theta[int(np.argmin(best_val))]
+    else:  # no iterate validated finite (and within the chattering limit): the base gains
+        k, theta_k = -1, problem.space.to_log(problem.params.gains)
     return TuneResult(
-        np.asarray(best_theta[k], np.float64),
+        np.asarray(theta_k, np.float64),
         k,
         best_val,
         cols,

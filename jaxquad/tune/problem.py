@@ -13,7 +13,7 @@ import jaxquad as jq
 from jaxquad.tune.loss import channel_losses, loss_terms, weights
 from jaxquad.tune.params import GainSpace, gain_space
 
-__all__ = ["Problem", "chattering_allowance", "make_problem", "objective"]
+__all__ = ["Problem", "base_chattering", "chattering_allowance", "make_problem", "objective"]
 
 
 class Problem(NamedTuple):
@@ -62,19 +62,25 @@ def make_problem(cfg) -> Problem:
     )
 
 
-def chattering_allowance(problem: Problem, params, scenario, seeds, sim=None):
-    """(4,) the chattering index allowed per input before ``rho_tv`` applies: ``tv_free``,
-    or with ``problem.tv_relative`` ``tv_free`` x the base gains' seed-mean chattering index
-    on ``seeds`` (one forward rollout of the base gains; no gradient flows through it)."""
-    tv_free = problem.weights["tv_free"]
-    if not problem.tv_relative:
-        return tv_free
+def base_chattering(problem: Problem, params, scenario, seeds, sim=None):
+    """(4,) the base gains' seed-mean chattering index of u1..u4 on ``seeds`` over the first
+    window of ``sim`` (default the training rollout); forward only, no gradient."""
     base = jax.tree.map(lambda a: a[None], params.gains)
     m0 = jq.evaluate(
         problem.controller, params, scenario, seeds, base, family=problem.family,
         cfg=problem.sim if sim is None else sim,
     )  # fmt: skip
-    return tv_free * jax.lax.stop_gradient(jnp.mean(m0["chattering"][0, :, 0], 0))
+    return jax.lax.stop_gradient(jnp.mean(m0["chattering"][0, :, 0], 0))
+
+
+def chattering_allowance(problem: Problem, params, scenario, seeds, sim=None):
+    """(4,) the chattering index allowed per input before ``rho_tv`` applies: ``tv_free``,
+    or with ``problem.tv_relative`` ``tv_free`` x :func:`base_chattering` on ``seeds`` (one
+    forward rollout of the base gains)."""
+    tv_free = problem.weights["tv_free"]
+    if not problem.tv_relative:
+        return tv_free
+    return tv_free * base_chattering(problem, params, scenario, seeds, sim)
 
 
 def objective(
@@ -96,6 +102,7 @@ def objective(
     w = dict(problem.weights, tv_free=tv_free)
     terms = loss_terms(m, w)
     terms["diverged"] = jnp.sum(m["diverged"], 1)
+    terms["chattering"] = jnp.mean(m["chattering"][:, :, 0], 1)  # (K, 4) seed-mean index
     if channels:
         terms["channels"] = channel_losses(m, w)
     return jnp.sum(terms["total"]), terms

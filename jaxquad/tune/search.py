@@ -17,7 +17,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxquad.tune.loop import TuneResult, columns, train_seeds, val_seeds
+from jaxquad.tune.loop import (
+    TuneResult,
+    chattering_limit,
+    columns,
+    feasible_loss,
+    train_seeds,
+    val_seeds,
+)
 from jaxquad.tune.loss import TERMS, entry_channels
 from jaxquad.tune.problem import Problem, chattering_allowance, objective
 
@@ -118,10 +125,11 @@ def run_random(cfg, problem: Problem, progress=None) -> TuneResult:
     top = np.argsort(rk.totals, kind="stable")[: min(cfg.starts.count, r.chunk)]
     vt = thetas[top]  # its own compiled program (the validation rollout): no padding
     fv = jax.jit(
-        lambda th, s, p, sc: objective(problem, p, sc, th, s, sim=problem.val_sim)[1]["total"]
-    )
-    val = np.asarray(fv(jnp.asarray(vt, problem.dtype), jnp.asarray(val_seeds(cfg)), p, sc))
-    val = np.where(np.isfinite(val), val, np.inf)
-    k = int(np.argmin(val))
+        lambda th, s, p, sc: [objective(problem, p, sc, th, s, sim=problem.val_sim)[1][k]
+                              for k in ("total", "chattering")]
+    )  # fmt: skip
+    vals = fv(jnp.asarray(vt, problem.dtype), jnp.asarray(val_seeds(cfg)), p, sc)
+    val = feasible_loss(*vals, chattering_limit(cfg, problem))
+    k = int(top[np.argmin(val)]) if np.isfinite(val).any() else 0  # 0: the base gains
     cols = columns(problem.space)
-    return TuneResult(thetas[top[k]], int(top[k]), val, cols, np.stack(rk.rows), rk.timings)
+    return TuneResult(thetas[k], k, val, cols, np.stack(rk.rows), rk.timings)
