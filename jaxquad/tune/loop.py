@@ -134,16 +134,34 @@ def val_seeds(cfg) -> np.ndarray:
     return np.arange(v.seed_start, v.seed_start + v.seeds, dtype=np.int32)
 
 
-def chattering_limit(cfg, problem: Problem) -> np.ndarray | None:
-    """(4,) the largest seed-mean chattering index of u1..u4 a set may have on the
-    validation seeds and window: ``validation.max_chattering`` x the base gains' index
-    there (one forward rollout of the base gains); None when the limit is off."""
-    ratio = cfg.validation.max_chattering
-    if ratio is None:
-        return None
+def validation_reference(cfg, problem: Problem):
+    """``(tv_free (4,), limit (4,) | None)`` on the validation seeds and window: the loss's
+    chattering allowance there (:func:`~jaxquad.tune.problem.chattering_allowance`) and the
+    hard limit ``validation.max_chattering`` x the base gains' index (None when off). The
+    validation seeds are fixed, so the base gains are rolled out once per run, and only
+    when ``loss.tv_relative`` or the limit needs them."""
+    ratio, tv_free = cfg.validation.max_chattering, problem.weights["tv_free"]
+    if ratio is None and not problem.tv_relative:
+        return tv_free, None
     f = jax.jit(lambda s, p, sc: base_chattering(problem, p, sc, s, problem.val_sim))
-    base = np.asarray(f(jnp.asarray(val_seeds(cfg)), problem.params, problem.scenario))
-    return np.broadcast_to(np.asarray(ratio, np.float64), (4,)) * base
+    base = f(jnp.asarray(val_seeds(cfg)), problem.params, problem.scenario)
+    if problem.tv_relative:
+        tv_free = tv_free * base
+    if ratio is None:
+        return tv_free, None
+    return tv_free, np.broadcast_to(np.asarray(ratio, np.float64), (4,)) * np.asarray(base)
+
+
+def validation_terms(problem: Problem):
+    """Jitted ``(theta, seeds, tv_free, params, scenario) -> (total (K,), chattering (K, 4))``
+    of the K sets ``theta`` on the validation rollout, forward only."""
+
+    def f(theta, seeds, tv_free, params, scenario):
+        sim = problem.val_sim
+        t = objective(problem, params, scenario, theta, seeds, sim=sim, tv_free=tv_free)[1]
+        return t["total"], t["chattering"]
+
+    return jax.jit(f)
 
 
 def feasible_loss(total, chattering, limit) -> np.ndarray:
@@ -199,8 +217,8 @@ def line_search(
 
 def build(problem: Problem, opt: optax.GradientTransformation, ocfg=None):
     """Jitted ``step(theta, opt_state, lr_mult, seeds, params, scenario)`` and
-    ``validate(theta, seeds, params, scenario)``; ``ocfg`` (the optimizer section) switches
-    on the line search."""
+    ``validate`` (:func:`validation_terms`); ``ocfg`` (the optimizer section) switches on
+    the line search."""
     alphas = tuple(ocfg.line_search) if ocfg is not None else ()
 
     def step(theta, opt_state, lr_mult, seeds, params, scenario):
@@ -219,11 +237,7 @@ def build(problem: Problem, opt: optax.GradientTransformation, ocfg=None):
             theta, mult = problem.space.clip(theta + upd), jnp.ones((theta.shape[0], 4))
         return theta, opt_state, terms, gnorm, mult
 
-    def validate(theta, seeds, params, scenario):
-        t = objective(problem, params, scenario, theta, seeds, sim=problem.val_sim)[1]
-        return t["total"], t["chattering"]
-
-    return jax.jit(step), jax.jit(validate)
+    return jax.jit(step), validation_terms(problem)
 
 
 def _atomic_savez(path: Path, **arrays) -> None:
@@ -272,13 +286,13 @@ def run_gradient(
     vs = jnp.asarray(val_seeds(cfg))
     t0 = time.perf_counter()
     step = step.lower(theta, opt_state, lr_mult, jnp.asarray(train_seeds(cfg, 0)), p, sc).compile()
-    validate = validate.lower(theta, vs, p, sc).compile()
-    limit = chattering_limit(cfg, problem)
+    tv_val, limit = validation_reference(cfg, problem)
+    validate = validate.lower(theta, vs, tv_val, p, sc).compile()
     timings.append((-1, time.perf_counter() - t0))
 
     def do_validate(theta):
         nonlocal best_theta, best_val, val_latest
-        val_latest = feasible_loss(*validate(theta, vs, p, sc), limit)
+        val_latest = feasible_loss(*validate(theta, vs, tv_val, p, sc), limit)
         better = np.isfinite(val_latest) & (val_latest < best_val)
         best_val = np.where(better, val_latest, best_val)
         best_theta = np.where(better[:, None], np.asarray(theta), best_theta)
@@ -318,8 +332,9 @@ def run_gradient(
             if on_rows is not None:
                 on_rows(cols, np.stack(rows))
     do_validate(theta)  # the final iterate competes too
-    if np.isfinite(best_val).any():
-        k, theta_k = int(np.argmin(best_val)), best_theta[int(np.argmin(best_val))]
+    k = int(np.argmin(best_val))
+    if np.isfinite(best_val[k]):
+        theta_k = best_theta[k]
     else:  # no iterate validated finite (and within the chattering limit): the base gains
         k, theta_k = -1, problem.space.to_log(problem.params.gains)
     return TuneResult(

@@ -19,11 +19,12 @@ import numpy as np
 
 from jaxquad.tune.loop import (
     TuneResult,
-    chattering_limit,
     columns,
     feasible_loss,
     train_seeds,
     val_seeds,
+    validation_reference,
+    validation_terms,
 )
 from jaxquad.tune.loss import TERMS, entry_channels
 from jaxquad.tune.problem import Problem, chattering_allowance, objective
@@ -124,12 +125,10 @@ def run_random(cfg, problem: Problem, progress=None) -> TuneResult:
     p, sc = problem.params, problem.scenario
     top = np.argsort(rk.totals, kind="stable")[: min(cfg.starts.count, r.chunk)]
     vt = thetas[top]  # its own compiled program (the validation rollout): no padding
-    fv = jax.jit(
-        lambda th, s, p, sc: [objective(problem, p, sc, th, s, sim=problem.val_sim)[1][k]
-                              for k in ("total", "chattering")]
-    )  # fmt: skip
-    vals = fv(jnp.asarray(vt, problem.dtype), jnp.asarray(val_seeds(cfg)), p, sc)
-    val = feasible_loss(*vals, chattering_limit(cfg, problem))
+    tv_val, limit = validation_reference(cfg, problem)
+    fv = validation_terms(problem)
+    vals = fv(jnp.asarray(vt, problem.dtype), jnp.asarray(val_seeds(cfg)), tv_val, p, sc)
+    val = feasible_loss(*vals, limit)
     k = int(top[np.argmin(val)]) if np.isfinite(val).any() else 0  # 0: the base gains
     cols = columns(problem.space)
     return TuneResult(thetas[k], k, val, cols, np.stack(rk.rows), rk.timings)
