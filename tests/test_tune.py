@@ -171,6 +171,7 @@ def test_resume_after_kill_is_bit_identical(tmp_path):
         ({"optimizer": {"line_search": [0.0, 1.0, 1.0]}}, "optimizer.line_search"),
         ({"optimizer": {"line_search": [-1.0, 1.0]}}, "optimizer.line_search.0"),
         ({"validation": {"max_chattering": [1.0, -1.0, 1.0, 1.0]}}, "validation.max_chattering.1"),
+        ({"validation": {"max_chattering_seed": [2.0, 2.0]}}, "validation.max_chattering_seed"),
     ],
 )
 def test_bad_config_exits_2_naming_the_field(tmp_path, capsys, changes, field):
@@ -443,13 +444,14 @@ def test_relative_chattering_allowance_is_the_base_index_on_the_same_seeds(f64_p
 
 
 def test_hard_chattering_limit_picks_the_best_feasible_set_by_hand(smoke_ranking, monkeypatch):
-    """``validation.max_chattering`` in random search: the top sets and the base gains
-    evaluated together by ``jq.evaluate`` on the validation seeds; a set whose seed-mean
-    chattering index exceeds ratio x the base's on any input is dropped, the best of the
+    """``validation.max_chattering`` (seed-mean) and ``max_chattering_seed`` (seed by seed)
+    in random search: the top sets and the base gains evaluated together by
+    ``jq.evaluate`` on the validation seeds; a set whose chattering index exceeds ratio x
+    the base's on any input (seed-mean, or on any one seed) is dropped, the best of the
     rest wins. A limit that binds on the unconstrained winner moves the pick; a limit
     nothing meets leaves the base gains."""
     from jaxquad.tune import search
-    from jaxquad.tune.loop import feasible_loss, val_seeds
+    from jaxquad.tune.loop import ChatteringLimit, feasible_loss, val_seeds
     from jaxquad.tune.loss import loss_terms
 
     data, cfg, pb, rk = smoke_ranking
@@ -461,19 +463,24 @@ def test_hard_chattering_limit_picks_the_best_feasible_set_by_hand(smoke_ranking
     m = jq.evaluate(pb.controller, pb.params, pb.scenario, vs, g, family=pb.family,
                     cfg=pb.val_sim)  # fmt: skip
     tots = np.asarray(loss_terms(m, pb.weights)["total"], np.float64)[1:]
-    ch = np.mean(np.asarray(m["chattering"], np.float64)[:, :, 0], 1)  # (5, 4)
-    ratios = ch[1:] / ch[0]
+    per_seed = np.asarray(m["chattering"], np.float64)[:, :, 0]  # (5, S, 4)
     free = int(np.argmin(tots))
-    # a limit on u2..u4 just below the unconstrained winner's worst ratio there
-    lim = float(np.max(ratios[free, 1:])) * 0.999
-    ok = np.all(ratios[:, 1:] <= lim, 1)
-    assert ok.any() and not ok[free], "pick a seed/box where the limit binds"
-    want = top[np.argmin(np.where(ok, tots, np.inf))]
-    data = dict(data, validation={**data["validation"], "max_chattering": [1e9, lim, lim, lim]})
-    res = search.run_random(parse_tune_config(data), pb)
-    assert res.start == want != top[free]
-    np.testing.assert_array_equal(res.theta, rk.thetas[want])
-    np.testing.assert_allclose(res.val_loss, np.where(ok, tots, np.inf), rtol=1e-6)
+    for key, ratios in (
+        ("max_chattering", np.mean(per_seed[1:], 1) / np.mean(per_seed[0], 0)),  # (4, 4)
+        ("max_chattering_seed", np.max(per_seed[1:] / per_seed[0], 1)),  # worst seed
+    ):
+        # a limit on u2..u4 just below the unconstrained winner's worst ratio there
+        lim = float(np.max(ratios[free, 1:])) * 0.999
+        ok = np.all(ratios[:, 1:] <= lim, 1)
+        assert ok.any() and not ok[free], f"{key}: pick a seed/box where the limit binds"
+        want = top[np.argmin(np.where(ok, tots, np.inf))]
+        d = dict(data, validation={**data["validation"], key: [1e9, lim, lim, lim]})
+        res = search.run_random(parse_tune_config(d), pb)
+        assert res.start == want != top[free], key
+        np.testing.assert_array_equal(res.theta, rk.thetas[want])
+        np.testing.assert_allclose(res.val_loss, np.where(ok, tots, np.inf), rtol=1e-6)
     # nothing feasible: inf everywhere, and run_random falls back to row 0 (the base)
-    assert not np.isfinite(feasible_loss(tots, ch[1:], np.zeros(4))).any()
-    np.testing.assert_array_equal(feasible_loss(tots, ch[1:], None), tots)
+    ch, chs = np.mean(per_seed[1:], 1), per_seed[1:]
+    for lim in (ChatteringLimit(mean=np.zeros(4)), ChatteringLimit(seed=np.zeros(chs.shape[1:]))):
+        assert not np.isfinite(feasible_loss(tots, ch, chs, lim)).any()
+    np.testing.assert_array_equal(feasible_loss(tots, ch, chs, None), tots)

@@ -62,6 +62,8 @@ __all__ = [
     "stack_gains",
     "grid_gains",
     "cache_info",
+    "compile_per_device",
+    "signature",
     "CACHE_SIZE",
     "DEFAULT_LANES",
     "DEFAULT_CHUNK",
@@ -140,7 +142,9 @@ def _host_gains(params, gain_sets, dtype):
     return jax.tree.unflatten(jax.tree.structure(base), leaves)
 
 
-def _avals(*trees):
+def signature(*trees):
+    """The part of a program cache key that the arguments give: each tree's structure and its
+    leaves' shapes and dtypes (not their values)."""
     leaf = lambda a: (tuple(np.shape(a)), str(a.dtype))  # noqa: E731
     return tuple((jax.tree.structure(t), tuple(map(leaf, jax.tree.leaves(t)))) for t in trees)
 
@@ -166,9 +170,14 @@ def _program(controller, family, cfg, lanes):
     return jax.jit(local)
 
 
-def _executables(key, make, args: dict) -> tuple[list, float]:
+def compile_per_device(key, make, args: dict) -> tuple[list, float]:
     """One compiled program per device of ``args`` (cached on ``(key, device)``): lowering in
-    turn, XLA compiles in parallel threads. Returns the programs and the compile wall time."""
+    turn, XLA compiles in parallel threads. Returns the programs and the compile wall time.
+
+    ``make()`` returns the jitted function (called only on a cache miss); ``args`` maps each
+    device to its argument tuple, already placed on that device; ``key`` names everything
+    static the program depends on, compared by value (with :func:`signature` of the
+    arguments). Used by :func:`run` and by the report's Monte Carlo."""
     found = {d: _cache_get((key, d)) for d in args}
     todo = [(d, a) for d, a in args.items() if found[d] is None]
     t = time.perf_counter()
@@ -206,7 +215,7 @@ def _evaluate(key, make, pair_seed, pair_gain, gains, fixed, devs, chunk, bar):
         return {d: (*sg, *fixed[d]) for d, sg in _split((pair_seed[sel], g), shard).items()}
 
     first = inputs(0)
-    fns, compile_s = _executables((*key, _avals(*first[devs[0]])), make, first)
+    fns, compile_s = compile_per_device((*key, signature(*first[devs[0]])), make, first)
     outs, pending = [], []
 
     def collect():
@@ -388,7 +397,7 @@ def _trajectory(controller, family, cfg, params, base, gains, seed, j):
     n = jax.tree.leaves(gains)[0].shape[0]
     if not 0 <= j < n:
         raise ValueError(f"trajectories_for: gain_index {j} outside [0, {n})")
-    key = ("trajectory", controller, family.structure, cfg, _avals(params, base))
+    key = ("trajectory", controller, family.structure, cfg, signature(params, base))
     fn = _cache_get(key)
     if fn is None:
         structure = family.structure

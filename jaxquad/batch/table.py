@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import os
-import tempfile
 
 import numpy as np
+
+from jaxquad.files import atomic_write
 
 __all__ = ["Table", "read_csv"]
 
@@ -50,16 +50,7 @@ class Table:
             else:
                 cells.append(np.char.mod("%.9g" if a.dtype == np.float32 else "%.17g", a))
         lines = [",".join(self.columns)] + [",".join(r) for r in zip(*cells, strict=True)]
-        fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", newline="") as f:
-                f.write("\n".join(lines) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            os.unlink(tmp)
-            raise
+        atomic_write(path, "\n".join(lines) + "\n")
 
 
 def read_csv(path) -> dict[str, np.ndarray]:

@@ -71,9 +71,8 @@ def _ints(text: str) -> list[int]:
 
 
 def _bench(args) -> int:
-    import json
-
     from jaxquad.batch import bench
+    from jaxquad.files import write_json
 
     for d in args.dtypes:
         if d not in ("float32", "float64"):
@@ -94,9 +93,7 @@ def _bench(args) -> int:
     rows = bench.main_devices(argparse.Namespace(**opts))
     print(bench._table(rows))
     if args.json:
-        tmp = Path(args.json).with_suffix(".tmp")
-        tmp.write_text(json.dumps({"header": bench.header(), "rows": rows}, indent=2) + "\n")
-        os.replace(tmp, args.json)
+        write_json(args.json, {"header": bench.header(), "rows": rows})
         print(f"wrote {args.json}")
     return 0
 

@@ -10,13 +10,13 @@ the family's numbers compiled in as constants (as :func:`jaxquad.batch.run` does
 returns the in-scan metrics over the windows and the tracking errors ``e`` (6 axes)
 decimated to ``report.envelope_hz`` -- the only trajectory kept of every seed (the rest of
 the decimated record is dropped by XLA). Chunks go round-robin to ``jax.devices()`` (one
-single-device program per device, compiled in parallel: ``jaxquad.batch``'s
-``_executables``), one in flight per device. No operation mixes lanes, so a seed's numbers
-do not depend on the chunk it ran in: resuming, or another chunk size, gives the same
-numbers bit for bit (tested).
+single-device program per device, compiled in parallel and cached by
+:func:`jaxquad.batch.compile_per_device`), one in flight per device. No operation mixes
+lanes, so a seed's numbers do not depend on the chunk it ran in: resuming, or another chunk
+size, gives the same numbers bit for bit (tested).
 
 Files: ``DIR/chunks/chunk_<c>.npz`` (``m_<metric>``, ``e``, ``seeds``, ``controller``,
-``fingerprint``), via :func:`jaxquad.sweep.outputs.atomic_write`.
+``fingerprint``), via :func:`jaxquad.files.atomic_write`.
 ``JAXQUAD_REPORT_CHUNK_PAUSE`` (seconds) sleeps after every chunk write (a test hook).
 """
 
@@ -35,11 +35,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import jaxquad as jq
-from jaxquad.batch.engine import _avals, _executables
+from jaxquad.batch import compile_per_device, signature
+from jaxquad.files import atomic_write
 from jaxquad.plant.disturbance import disturbances, true_params
 from jaxquad.plant.family import sample_scenario
 from jaxquad.sim.batched import evaluate_pairs
-from jaxquad.sweep.outputs import atomic_write
 from jaxquad.sweep.run import chunk_path, read_chunk
 
 __all__ = ["Plan", "plan", "run_chunks", "collect", "worst_runs", "position_rms"]
@@ -113,8 +113,8 @@ def run_chunks(cfg, base_cfg, out: Path, fingerprint: str, progress: bool = True
         fixed[name] = {d: jax.device_put((params, scenario), d) for d in devs}
         pad = jax.device_put(np.zeros(p.chunk, np.int32), devs[0])
         args = {d: (jax.device_put(pad, d), *fixed[name][d]) for d in devs}
-        key = ("report", ctrl, family, sim, _avals(*args[devs[0]]))
-        fns, t = _executables(key, lambda c=ctrl: _program(c, family, sim, ("e",)), args)
+        key = ("report", ctrl, family, sim, signature(*args[devs[0]]))
+        fns, t = compile_per_device(key, lambda c=ctrl: _program(c, family, sim, ("e",)), args)
         exes[name] = dict(zip(devs, fns, strict=True))
         stats["compile_s"] += t
     runs = sum(len(p.chunk_seeds(c)[1]) for c in todo)

@@ -19,8 +19,9 @@ import numpy as np
 
 import jaxquad as jq
 from jaxquad.batch.results import window_label
+from jaxquad.files import atomic_write, json_safe
 from jaxquad.report import build, figures_mc, html, montecarlo
-from jaxquad.sweep.outputs import atomic_write, environment
+from jaxquad.sweep.outputs import environment
 
 __all__ = ["OWNED", "prepare", "figures", "write", "run"]
 
@@ -81,17 +82,8 @@ def figures(cfg, results: dict, worst: dict) -> dict[str, tuple[bytes, str]]:
     return out
 
 
-def _finite(x):
-    """JSON-safe: a non-finite float becomes None (shown as ``-``)."""
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    return None if isinstance(x, float) and not np.isfinite(x) else x
-
-
 def write(out: Path, report: dict, images: dict) -> list[str]:
-    report = _finite(report)
+    report = json_safe(report)  # non-finite: shown as ``-``
     for stem, (png, _) in images.items():
         atomic_write(out / f"{stem}.png", png)
     atomic_write(out / "report.json", json.dumps(report, indent=1, allow_nan=False) + "\n")

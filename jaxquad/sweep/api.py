@@ -33,6 +33,7 @@ def sweep(cfg, base_cfg, out: str | Path | None = None, *, progress: bool = Fals
     import jax
 
     import jaxquad as jq
+    from jaxquad.files import atomic_write
     from jaxquad.sweep import outputs, plots
     from jaxquad.sweep import run as runner
     from jaxquad.sweep.sets import make_base, point_sets
@@ -67,7 +68,7 @@ def sweep(cfg, base_cfg, out: str | Path | None = None, *, progress: bool = Fals
             if d.exists() and (not d.is_dir() or any(d.iterdir())):
                 raise jq.ConfigError(f"out '{d}': not a new or empty directory")
             d.mkdir(parents=True, exist_ok=True)
-            outputs.atomic_write(d / "config.toml", text)
+            atomic_write(d / "config.toml", text)
         fp = outputs.fingerprint(text)
         stats = runner.run_chunks(cfg, base_cfg, space, d, ids, fp, progress)
         results = outputs.results_table(cfg, space, plan, d, ids)

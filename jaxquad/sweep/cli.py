@@ -102,7 +102,7 @@ def check_out(out: Path, text: str | None, resume: bool, force: bool, what: str 
 
 
 def prepare_out(out: Path, text: str, force: bool) -> None:
-    from jaxquad.sweep.outputs import atomic_write
+    from jaxquad.files import atomic_write
 
     out.mkdir(parents=True, exist_ok=True)
     if force:

@@ -8,10 +8,10 @@ DIRs must be byte-identical; every chunk of the sweep must be present. Errors ar
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import jaxquad as jq
+from jaxquad.files import atomic_write
 from jaxquad.sweep import outputs
 from jaxquad.sweep.run import chunk_path, plan
 from jaxquad.sweep.space import points
@@ -57,8 +57,6 @@ def merge(dirs: list[Path], out: Path, force: bool = False) -> list[str]:
     prepare_out(out, text, force)
     for c, f in sorted(found.items()):
         dst = chunk_path(out, c)
-        tmp = dst.with_name(f".{dst.name}.tmp")
-        shutil.copyfile(f, tmp)
-        tmp.replace(dst)
+        atomic_write(dst, Path(f).read_bytes())
     extra = dict(merged_from=[str(d) for d in dirs], fingerprint=outputs.fingerprint(text))
     return outputs.finish(out, cfg, space, p, list(found), extra)

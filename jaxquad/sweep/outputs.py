@@ -8,7 +8,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import platform
 import subprocess
 import sys
@@ -18,20 +17,12 @@ import numpy as np
 
 from jaxquad.batch.results import STATS, columns
 from jaxquad.batch.table import Table
+from jaxquad.files import write_json
 from jaxquad.sweep.run import chunk_path, read_chunk
 
 __all__ = ["resolved", "to_toml", "fingerprint", "results_table", "summary_table", "wilson"]
 
 _Z95 = 1.959963984540054
-
-
-def atomic_write(path: Path, data: str | bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data.encode() if isinstance(data, str) else data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _drop_none(x):
@@ -219,10 +210,6 @@ def manifest(cfg, plan, extra: dict) -> dict:
         steps_per_run=cfg.sim_config().n_steps,
         **extra,
     )
-
-
-def write_json(path: Path, obj) -> None:
-    atomic_write(path, json.dumps(obj, indent=2, allow_nan=True, default=str) + "\n")
 
 
 def finish(out: Path, cfg, space, plan, chunk_ids, extra: dict) -> list[str]:

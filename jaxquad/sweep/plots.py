@@ -16,7 +16,7 @@ __all__ = ["figure", "figures"]
 
 
 def _png(fig, path: Path) -> None:
-    from jaxquad.sweep.outputs import atomic_write
+    from jaxquad.files import atomic_write
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)

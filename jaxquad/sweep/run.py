@@ -13,7 +13,6 @@ that lets a test kill a run between chunks.
 
 from __future__ import annotations
 
-import io
 import os
 import sys
 import time
@@ -25,6 +24,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import jaxquad as jq
+from jaxquad.files import atomic_savez
 from jaxquad.sweep.sets import make_base, point_sets
 from jaxquad.sweep.space import target
 
@@ -78,14 +78,7 @@ def read_chunk(path: Path) -> dict:
 
 
 def _write_chunk(path: Path, data: dict) -> None:
-    buf = io.BytesIO()
-    np.savez(buf, **data)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(buf.getvalue())
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    atomic_savez(path, **data)
 
 
 def _program(base, cfg: jq.SimConfig, args):

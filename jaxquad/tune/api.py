@@ -63,7 +63,7 @@ def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=N
             val = float(np.min(res.val_loss))
             header += f"start {res.start}, validation loss {val:.6g}"
         else:
-            header += "no set met validation.max_chattering (or all diverged): base gains"
+            header += "no set met validation.max_chattering(_seed) (or all diverged): base gains"
         outputs.atomic_write(out / "gains.toml", outputs.gains_toml(cfg.controller, tuned, header))
         outputs.write_csv(out / "timings.csv", ("iteration", "seconds"), res.timings)
         if len(res.rows):

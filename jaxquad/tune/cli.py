@@ -72,7 +72,9 @@ def run(args) -> int:
     if bar is not None:
         bar.close()
     if not np.isfinite(res.result.val_loss).any():
-        why = "met validation.max_chattering" if cfg.validation.max_chattering else "stayed finite"
+        v = cfg.validation
+        limited = v.max_chattering is not None or v.max_chattering_seed is not None
+        why = "met validation.max_chattering(_seed)" if limited else "stayed finite"
         print(f"warning: no set {why} on the validation seeds: the result is the base gains")
     summary = res.heldout
     if summary is not None:

@@ -76,6 +76,10 @@ class Validation(_M):
     # on the validation seeds and window: a set over it on any input is never picked
     # (validation loss inf; the base gains are returned if no set meets it). None: off
     max_chattering: Weights4 | None = None
+    # the same per validation seed: on every seed, a set's index of u_j must be within
+    # max_chattering_seed_j x the base gains' index on that seed (catches the rare seed that
+    # bursts into chattering, which a seed mean of a few seeds hides). None: off
+    max_chattering_seed: Weights4 | None = None
 
 
 class Loss(_M):

@@ -61,7 +61,8 @@ def _ci(stat, n, B, ci, rng):
 
 def summarise(cfg, problem, m: dict, names=("tuned", "table2")) -> dict:
     """``heldout.json``: improvement with its bootstrap CI, per-term improvements,
-    chattering ratios u1..u4, divergence counts, per-axis RMS per window."""
+    chattering ratios u1..u4 (of the seed means, and their spread seed by seed), divergence
+    counts, per-axis RMS per window."""
     h, S = cfg.heldout, m["ms"].shape[1]
     w = len(m["windows"]) - 1  # the tracking window
     pos_ms = m["ms"][:, :, w][..., POS].sum(-1)  # (2, S)
@@ -111,10 +112,33 @@ def summarise(cfg, problem, m: dict, names=("tuned", "table2")) -> dict:
             f"u{i + 1}": float(chat[0, i] / chat[1, i]) if chat[1, i] > 0 else float("nan")
             for i in range(4)
         },
+        "chattering_ratio_per_seed": _per_seed_ratio(m["chattering"][:, :, w]),
         "diverged": {n: int(m["diverged"][g].sum()) for g, n in enumerate(names)},
         "rms": rms,
         "chattering": chat_all,
     }
+
+
+def _per_seed_ratio(chattering) -> dict:
+    """Per input, the distribution over held-out seeds of tuned / Table 2 chattering index
+    on the same seed (``chattering`` (2, S, 4)): median, P95, worst, and how many seeds are
+    above 1 and above 2. A seed-mean ratio is dominated by its worst seeds; this shows them."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = chattering[0] / chattering[1]  # (S, 4)
+    out = {}
+    for i in range(4):
+        ri = r[:, i][np.isfinite(r[:, i])]
+        if ri.size == 0:
+            out[f"u{i + 1}"] = None
+            continue
+        out[f"u{i + 1}"] = {
+            "median": float(np.median(ri)),
+            "p95": float(np.quantile(ri, 0.95)),
+            "max": float(ri.max()),
+            "seeds_above_1": int(np.sum(ri > 1)),
+            "seeds_above_2": int(np.sum(ri > 2)),
+        }
+    return out
 
 
 def _per_seed(m):

@@ -25,7 +25,6 @@ history rows; resuming from it reproduces the uninterrupted run bit for bit.
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -35,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from jaxquad.files import atomic_savez
 from jaxquad.tune.loss import TERMS, entry_channels
 from jaxquad.tune.problem import Problem, base_chattering, chattering_allowance, objective
 
@@ -134,43 +134,65 @@ def val_seeds(cfg) -> np.ndarray:
     return np.arange(v.seed_start, v.seed_start + v.seeds, dtype=np.int32)
 
 
+class ChatteringLimit(NamedTuple):
+    """The hard chattering limits at selection, in TV / s on the validation seeds and
+    window: ``mean`` (4,) on a set's seed-mean index (``validation.max_chattering``),
+    ``seed`` (S, 4) on each seed's index (``validation.max_chattering_seed``); None: off."""
+
+    mean: np.ndarray | None = None
+    seed: np.ndarray | None = None
+
+
 def validation_reference(cfg, problem: Problem):
-    """``(tv_free (4,), limit (4,) | None)`` on the validation seeds and window: the loss's
-    chattering allowance there (:func:`~jaxquad.tune.problem.chattering_allowance`) and the
-    hard limit ``validation.max_chattering`` x the base gains' index (None when off). The
-    validation seeds are fixed, so the base gains are rolled out once per run, and only
-    when ``loss.tv_relative`` or the limit needs them."""
-    ratio, tv_free = cfg.validation.max_chattering, problem.weights["tv_free"]
-    if ratio is None and not problem.tv_relative:
+    """``(tv_free (4,), limit)``: on the validation seeds and window, the loss's chattering
+    allowance (:func:`~jaxquad.tune.problem.chattering_allowance`) and the
+    :class:`ChatteringLimit` of ``validation.max_chattering`` x the base gains' seed-mean
+    index and ``validation.max_chattering_seed`` x the base gains' index seed by seed (None
+    when both are off). The validation seeds are fixed, so the base gains are rolled out
+    once per run, and only when ``loss.tv_relative`` or a limit needs them."""
+    v, tv_free = cfg.validation, problem.weights["tv_free"]
+    if v.max_chattering is None and v.max_chattering_seed is None and not problem.tv_relative:
         return tv_free, None
-    f = jax.jit(lambda s, p, sc: base_chattering(problem, p, sc, s, problem.val_sim))
-    base = f(jnp.asarray(val_seeds(cfg)), problem.params, problem.scenario)
+
+    def f(s, p, sc):
+        c = base_chattering(problem, p, sc, s, problem.val_sim, per_seed=True)
+        return c, jnp.mean(c, 0)
+
+    per_seed, base = jax.jit(f)(jnp.asarray(val_seeds(cfg)), problem.params, problem.scenario)
+    per_seed = np.asarray(per_seed, np.float64)
     if problem.tv_relative:
         tv_free = tv_free * base
-    if ratio is None:
+    ratio = lambda r: np.broadcast_to(np.asarray(r, np.float64), (4,))  # noqa: E731
+    mean = None if v.max_chattering is None else ratio(v.max_chattering) * np.asarray(base)
+    seed = None if v.max_chattering_seed is None else ratio(v.max_chattering_seed) * per_seed
+    if mean is None and seed is None:
         return tv_free, None
-    return tv_free, np.broadcast_to(np.asarray(ratio, np.float64), (4,)) * np.asarray(base)
+    return tv_free, ChatteringLimit(mean, seed)
 
 
 def validation_terms(problem: Problem):
-    """Jitted ``(theta, seeds, tv_free, params, scenario) -> (total (K,), chattering (K, 4))``
-    of the K sets ``theta`` on the validation rollout, forward only."""
+    """Jitted ``(theta, seeds, tv_free, params, scenario) -> (total (K,), chattering (K, 4),
+    chattering_seed (K, S, 4))`` of the K sets ``theta`` on the validation rollout, forward
+    only."""
 
     def f(theta, seeds, tv_free, params, scenario):
         sim = problem.val_sim
         t = objective(problem, params, scenario, theta, seeds, sim=sim, tv_free=tv_free)[1]
-        return t["total"], t["chattering"]
+        return t["total"], t["chattering"], t["chattering_seed"]
 
     return jax.jit(f)
 
 
-def feasible_loss(total, chattering, limit) -> np.ndarray:
-    """(K,) validation loss: ``total`` where it is finite and, with a ``limit`` (4,), every
-    input's ``chattering`` (K, 4) is within it; inf elsewhere (never picked)."""
+def feasible_loss(total, chattering, chattering_seed, limit: ChatteringLimit | None):
+    """(K,) validation loss: ``total`` where it is finite and, with a ``limit``, every
+    input's seed-mean ``chattering`` (K, 4) is within ``limit.mean`` and every seed's
+    ``chattering_seed`` (K, S, 4) within ``limit.seed``; inf elsewhere (never picked)."""
     total = np.asarray(total, np.float64)
     ok = np.isfinite(total)
-    if limit is not None:
-        ok &= np.all(np.asarray(chattering, np.float64) <= limit, 1)
+    if limit is not None and limit.mean is not None:
+        ok &= np.all(np.asarray(chattering, np.float64) <= limit.mean, 1)
+    if limit is not None and limit.seed is not None:
+        ok &= np.all(np.asarray(chattering_seed, np.float64) <= limit.seed, (1, 2))
     return np.where(ok, total, np.inf)
 
 
@@ -238,15 +260,6 @@ def build(problem: Problem, opt: optax.GradientTransformation, ocfg=None):
         return theta, opt_state, terms, gnorm, mult
 
     return jax.jit(step), validation_terms(problem)
-
-
-def _atomic_savez(path: Path, **arrays) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def run_gradient(
@@ -319,7 +332,7 @@ def run_gradient(
             progress(it, n_it, terms["total"][b], val_latest[b])
         if ckpt is not None and ((it + 1) % cfg.optimizer.checkpoint_every == 0 or it + 1 == n_it):
             leaves = jax.tree.leaves(opt_state)
-            _atomic_savez(
+            atomic_savez(
                 ckpt,
                 iteration=np.asarray(it + 1),
                 theta=np.asarray(theta),

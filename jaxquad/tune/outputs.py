@@ -4,24 +4,14 @@ figures (``matplotlib.figure.Figure``, no pyplot). Every file is written atomica
 
 from __future__ import annotations
 
-import json
-import os
 from pathlib import Path
 
 import numpy as np
 
+from jaxquad.files import atomic_write, write_json
 from jaxquad.tune.loss import TERMS
 
-__all__ = ["atomic_write", "gains_toml", "write_csv", "loss_figure", "heldout_figure"]
-
-
-def atomic_write(path: Path, data: str | bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data.encode() if isinstance(data, str) else data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+__all__ = ["atomic_write", "gains_toml", "write_csv", "write_json", "loss_figure", "heldout_figure"]
 
 
 def _num(x: float) -> str:
@@ -46,22 +36,6 @@ def write_csv(path: Path, columns, rows) -> None:
         cells = (str(int(v)) if c in ints else _num(v) for c, v in zip(columns, r, strict=True))
         body.append(",".join(cells))
     atomic_write(path, "\n".join(body) + "\n")
-
-
-def _finite(x):
-    """Strict JSON: a non-finite float (e.g. the improvement of a term that is 0 for both
-    gain sets) becomes ``null``."""
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    if isinstance(x, float | np.floating) and not np.isfinite(x):
-        return None
-    return x
-
-
-def write_json(path: Path, obj) -> None:
-    atomic_write(path, json.dumps(_finite(obj), indent=2, allow_nan=False) + "\n")
 
 
 def _png(fig, path: Path) -> None:

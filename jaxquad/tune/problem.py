@@ -62,15 +62,17 @@ def make_problem(cfg) -> Problem:
     )
 
 
-def base_chattering(problem: Problem, params, scenario, seeds, sim=None):
+def base_chattering(problem: Problem, params, scenario, seeds, sim=None, per_seed=False):
     """(4,) the base gains' seed-mean chattering index of u1..u4 on ``seeds`` over the first
-    window of ``sim`` (default the training rollout); forward only, no gradient."""
+    window of ``sim`` (default the training rollout); forward only, no gradient.
+    ``per_seed``: the index of each seed instead, (S, 4)."""
     base = jax.tree.map(lambda a: a[None], params.gains)
     m0 = jq.evaluate(
         problem.controller, params, scenario, seeds, base, family=problem.family,
         cfg=problem.sim if sim is None else sim,
     )  # fmt: skip
-    return jax.lax.stop_gradient(jnp.mean(m0["chattering"][0, :, 0], 0))
+    c = jax.lax.stop_gradient(m0["chattering"][0, :, 0])
+    return c if per_seed else jnp.mean(c, 0)
 
 
 def chattering_allowance(problem: Problem, params, scenario, seeds, sim=None):
@@ -103,6 +105,7 @@ def objective(
     terms = loss_terms(m, w)
     terms["diverged"] = jnp.sum(m["diverged"], 1)
     terms["chattering"] = jnp.mean(m["chattering"][:, :, 0], 1)  # (K, 4) seed-mean index
+    terms["chattering_seed"] = m["chattering"][:, :, 0]  # (K, S, 4) each seed's index
     if channels:
         terms["channels"] = channel_losses(m, w)
     return jnp.sum(terms["total"]), terms
