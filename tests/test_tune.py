@@ -69,6 +69,8 @@ def _toml(v):
         return str(v).lower()
     if isinstance(v, list):
         return "[" + ", ".join(_toml(x) for x in v) + "]"
+    if isinstance(v, dict):  # an inline table
+        return "{" + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + "}"
     return repr(v)
 
 
@@ -139,6 +141,10 @@ def test_resume_after_kill_is_bit_identical(tmp_path):
     assert timings["iteration"][0] == -2  # the random search ran (once, before the loop)
 
 
+def _stress(**fields) -> dict:
+    return {"validation": {"stress": fields}}
+
+
 @pytest.mark.parametrize(
     "changes, field",
     [
@@ -172,6 +178,19 @@ def test_resume_after_kill_is_bit_identical(tmp_path):
         ({"optimizer": {"line_search": [-1.0, 1.0]}}, "optimizer.line_search.0"),
         ({"validation": {"max_chattering": [1.0, -1.0, 1.0, 1.0]}}, "validation.max_chattering.1"),
         ({"validation": {"max_chattering_seed": [2.0, 2.0]}}, "validation.max_chattering_seed"),
+        (_stress(scale=0.0), "validation.stress.scale"),
+        (
+            {"validation": {"stress": {"seeds": 4, "seed_start": 200000}}},
+            "validation.stress.seed_start",
+        ),
+        (
+            {"validation": {"stress": {"family": {"d14_amp": [2.0, 1.0]}}}},
+            "validation.stress.family",
+        ),
+        (
+            {"validation": {"stress": {"max_extra_diverged": -1}}},
+            "validation.stress.max_extra_diverged",
+        ),
     ],
 )
 def test_bad_config_exits_2_naming_the_field(tmp_path, capsys, changes, field):
@@ -484,3 +503,76 @@ def test_hard_chattering_limit_picks_the_best_feasible_set_by_hand(smoke_ranking
     for lim in (ChatteringLimit(mean=np.zeros(4)), ChatteringLimit(seed=np.zeros(chs.shape[1:]))):
         assert not np.isfinite(feasible_loss(tots, ch, chs, lim)).any()
     np.testing.assert_array_equal(feasible_loss(tots, ch, chs, None), tots)
+
+
+def test_stress_verdict_closed_form():
+    """``stress._verdict``: divergences beyond the base's, the worst per-seed ratio over the
+    seeds neither diverged on, x / 0 = inf and 0 / 0 = 1."""
+    from types import SimpleNamespace
+
+    from jaxquad.tune.stress import _verdict
+
+    ch = np.ones((4, 3, 4))  # the base, then sets 1..3; 3 seeds; u1..u4
+    dv = np.zeros((4, 3), bool)
+    dv[0, 1] = True  # the base diverges on seed 1
+    ch[0, 2, 1] = 0.0  # and has no u2 chattering on seed 2
+    ch[1, 0, 2] = 3.0  # set 1: u3 three times the base's on seed 0,
+    dv[1, 1] = dv[1, 2] = True  # diverges on seeds 1 and 2: one more than the base
+    ch[2, 1, :] = 50.0  # set 2 bursts on seed 1, where the base diverged: not counted
+    ch[2, 2, 1] = 0.0  # and has no u2 chattering on seed 2 either: 0 / 0
+    ch[3, 2, 1] = 0.5  # set 3 chatters on u2 on seed 2 where the base does not: 0.5 / 0
+    st = SimpleNamespace(max_chattering_seed=[np.inf, 2.0, 2.0, 2.0], max_extra_diverged=0)
+    passed, extra, worst = _verdict(ch, dv, st)
+    np.testing.assert_array_equal(extra, [1, -1, -1])
+    np.testing.assert_array_equal(worst[0], [1.0, 1.0, 3.0, 1.0])  # seed 0 only
+    np.testing.assert_array_equal(worst[1], [1.0, 1.0, 1.0, 1.0])
+    np.testing.assert_array_equal(worst[2], [1.0, np.inf, 1.0, 1.0])
+    np.testing.assert_array_equal(passed, [False, True, False])
+    st.max_extra_diverged, st.max_chattering_seed = 1, [np.inf, 3.0, 3.0, 3.0]
+    np.testing.assert_array_equal(_verdict(ch, dv, st)[0], [True, True, False])
+
+
+def test_stress_screen_picks_the_first_candidate_that_passes_by_hand(smoke_ranking, monkeypatch):
+    """``validation.stress`` in random search: the re-ranked sets in validation order and
+    the base gains evaluated by ``jq.evaluate`` on the stressed family (amplitudes x 1.5); a
+    per-seed chattering limit just below the validation winner's worst ratio there moves
+    the pick to the first set in validation order within it; none passing: the base."""
+    from jaxquad.tune import search
+    from jaxquad.tune.config import STRESS_SCALED
+    from jaxquad.tune.loop import feasible_loss, val_seeds, validation_terms
+
+    data, cfg, pb, rk = smoke_ranking
+    monkeypatch.setattr(search, "rank_random", lambda *a, **k: rk)
+    top = np.argsort(rk.totals, kind="stable")[:4]
+    p, sc = pb.params, pb.scenario
+    th = jnp.asarray(rk.thetas[top], pb.dtype)
+    vals = validation_terms(pb)(th, jnp.asarray(val_seeds(cfg)), pb.weights["tv_free"], p, sc)
+    order = top[np.argsort(feasible_loss(*vals, None), kind="stable")]  # validation order
+    stress = {"seeds": 3, "seed_start": 300000, "scale": 1.5, "chunk": 2}
+    c = parse_tune_config(dict(data, validation={**data["validation"], "stress": stress}))
+    fam = c.stress_family()
+    for f in STRESS_SCALED:
+        assert getattr(fam, f) == tuple(1.5 * a for a in getattr(pb.family, f))
+    sets = np.concatenate([rk.thetas[:1], rk.thetas[order]])
+    g = pb.space.from_log(jnp.asarray(sets, pb.dtype), p.gains)
+    seeds = np.arange(300000, 300003, dtype=np.int32)
+    m = jq.evaluate(pb.controller, p, sc, seeds, g, family=fam, cfg=pb.val_sim)
+    ch = np.asarray(m["chattering"], np.float64)[:, :, 0]
+    assert not np.asarray(m["diverged"]).any(), "pick a scale where nothing diverges"
+    worst = np.max(ch[1:] / ch[0], 1)  # (4, 4) per candidate, per input
+    lim = float(np.max(worst[0, 1:])) * 0.999  # the validation winner fails
+    ok = np.all(worst[:, 1:] <= lim, 1)
+    assert ok.any() and not ok[0], "pick a scale where the limit binds"
+    stress["max_chattering_seed"] = [1e9, lim, lim, lim]
+    c = parse_tune_config(dict(data, validation={**data["validation"], "stress": stress}))
+    res = search.run_random(c, pb)
+    first = int(np.argmax(ok))
+    assert res.start == order[first] and res.stress["passed"] == first
+    np.testing.assert_array_equal(res.theta, rk.thetas[order[first]])
+    got = np.array([x["worst_chattering_ratio"] for x in res.stress["candidates"]])
+    np.testing.assert_allclose(got, worst[: len(got)], rtol=1e-6)
+    assert len(got) == 2 * (first // 2 + 1)  # stopped at the chunk with the pass
+    stress["max_chattering_seed"] = 0.0  # nothing passes: the base gains (row 0)
+    c = parse_tune_config(dict(data, validation={**data["validation"], "stress": stress}))
+    res = search.run_random(c, pb)
+    assert res.start == 0 and res.stress["passed"] == -1 and len(res.stress["candidates"]) == 4

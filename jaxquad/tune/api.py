@@ -27,7 +27,8 @@ def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=N
     :class:`TuneOutcome`.
 
     With ``out`` (a directory), write ``gains.toml``, ``history.csv``, ``timings.csv``,
-    ``loss.png``, ``heldout.json``, ``heldout.png`` and the checkpoints there (``resume``
+    ``loss.png``, ``heldout.json``, ``heldout.png`` (``stress.json`` with
+    ``validation.stress``) and the checkpoints there (``resume``
     continues from ``out/checkpoint.npz``); with ``out=None`` nothing is written and the
     gradient loop keeps no checkpoint. ``progress(it, n, loss, val)`` is called once per
     iteration (per chunk in random search).
@@ -59,7 +60,13 @@ def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=N
     if out is not None:
         hist(res.columns, res.rows)
         header = f"jaxquad tune ({cfg.controller}, {cfg.method}): "
-        if np.isfinite(res.val_loss).any():
+        st = res.stress
+        if st is not None and st["passed"] >= 0:
+            header += f"start {res.start}, candidate {st['passed'] + 1} by validation loss, "
+            header += "the first to pass validation.stress"
+        elif st is not None and np.isfinite(res.val_loss).any():
+            header += "no candidate passed validation.stress: base gains"
+        elif np.isfinite(res.val_loss).any():
             val = float(np.min(res.val_loss))
             header += f"start {res.start}, validation loss {val:.6g}"
         else:
@@ -70,6 +77,8 @@ def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=N
             base_vals = np.exp(problem.space.to_log(base))
             names = problem.space.names
             outputs.loss_figure(out / "loss.png", res.columns, res.rows, names, base_vals)
+        if res.stress is not None:
+            outputs.write_json(out / "stress.json", res.stress)
         if summary is not None:
             outputs.write_json(out / "heldout.json", summary)
             outputs.heldout_figure(out / "heldout.png", m, summary)

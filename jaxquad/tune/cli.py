@@ -76,6 +76,14 @@ def run(args) -> int:
         limited = v.max_chattering is not None or v.max_chattering_seed is not None
         why = "met validation.max_chattering(_seed)" if limited else "stayed finite"
         print(f"warning: no set {why} on the validation seeds: the result is the base gains")
+    st = res.result.stress
+    if st is not None:
+        s = cfg.validation.stress
+        where = f"{s.seeds} seeds of the family x {s.scale:g}"
+        if st["passed"] >= 0:
+            print(f"stress screen ({where}): candidate {st['passed'] + 1} passed")
+        elif np.isfinite(res.result.val_loss).any():
+            print(f"warning: no candidate passed the stress screen ({where}): the base gains")
     summary = res.heldout
     if summary is not None:
         ci = summary["tracking_improvement_ci"]

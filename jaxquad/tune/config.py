@@ -66,6 +66,27 @@ class Train(_M):
     remat_block: NonNeg | None = None  # None: ~sqrt(n_steps); 0: step checkpoints only
 
 
+FamilyOverrides = dict[str, float | int | bool | list[float]]
+#: the amplitude ranges that ``validation.stress.scale`` multiplies
+STRESS_SCALED = ("gust_amp", "d14_amp", "dm_amp", "dIxy_amp", "dIz_amp")
+
+
+class Stress(_M):
+    """A robustness screen at selection: the candidate sets (every validated iterate, or
+    the re-ranked searched sets), best validation loss first, are rolled out with the base
+    gains on a harsher family; the first that passes is the result."""
+
+    seeds: NonNeg = 0  # 0: off
+    seed_start: NonNeg = 3_000_000
+    scale: Pos = 1.0  # x the amplitude ranges gust_amp, d14_amp, dm_amp, dIxy_amp, dIz_amp
+    family: FamilyOverrides = {}  # DisturbanceFamily overrides after the scaling
+    # on each stressed seed that neither diverges on, a set's chattering index of u_j must
+    # be within max_chattering_seed_j x the base gains' on that seed
+    max_chattering_seed: Weights4 = float("inf")
+    max_extra_diverged: NonNeg = 0  # stressed seeds a set may diverge on beyond the base's
+    chunk: PosInt = 4  # candidate sets per evaluate call (with the base gains)
+
+
 class Validation(_M):
     seeds: PosInt = 16
     seed_start: NonNeg = 1_000_000
@@ -80,6 +101,7 @@ class Validation(_M):
     # max_chattering_seed_j x the base gains' index on that seed (catches the rare seed that
     # bursts into chattering, which a seed mean of a few seeds hides). None: off
     max_chattering_seed: Weights4 | None = None
+    stress: Stress = Stress()
 
 
 class Loss(_M):
@@ -123,7 +145,7 @@ class TuneConfig(_M):
     base_config: str | None = None  # simulate config (plant, design, gains to start from)
     variables: dict[str, Literal["all"] | list[str]] = {"lam": "all"}
     bounds: dict[str, Pair] = {}  # absolute box per field, clipped in log space
-    family: dict[str, float | int | bool | list[float]] = {}  # DisturbanceFamily overrides
+    family: FamilyOverrides = {}  # DisturbanceFamily overrides
     starts: Starts = Starts()
     optimizer: Optimizer = Optimizer()
     train: Train = Train()
@@ -182,6 +204,10 @@ class TuneConfig(_M):
             self.disturbance_family()
         except (TypeError, ValueError) as err:
             raise _Field("family", str(err).splitlines()[0]) from None
+        try:
+            self.stress_family()
+        except (TypeError, ValueError) as err:
+            raise _Field("validation.stress.family", str(err).splitlines()[0]) from None
         return self
 
     def _check_seed_ranges(self):
@@ -193,6 +219,9 @@ class TuneConfig(_M):
             "validation.seed_start": (self.validation.seed_start, self.validation.seeds),
             "heldout.seed_start": (self.heldout.seed_start, self.heldout.seeds),
         }
+        st = self.validation.stress
+        if st.seeds:
+            ranges["validation.stress.seed_start"] = (st.seed_start, st.seeds)
         for name, (a, n) in ranges.items():
             if a + n > 2**31:
                 raise _Field(name, "seeds must stay below 2**31")
@@ -223,6 +252,13 @@ class TuneConfig(_M):
 
     def disturbance_family(self) -> jq.DisturbanceFamily:
         return jq.DisturbanceFamily.from_mapping(self.family)
+
+    def stress_family(self) -> jq.DisturbanceFamily:
+        """The family of ``validation.stress``: ``[family]`` with the amplitude ranges
+        :data:`STRESS_SCALED` times ``stress.scale``, then ``stress.family``'s overrides."""
+        st, fam = self.validation.stress, self.disturbance_family()
+        scaled = {f: [st.scale * a for a in getattr(fam, f)] for f in STRESS_SCALED}
+        return jq.DisturbanceFamily.from_mapping({**self.family, **scaled, **st.family})
 
 
 class _Field(ValueError):

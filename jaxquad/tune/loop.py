@@ -35,6 +35,7 @@ import numpy as np
 import optax
 
 from jaxquad.files import atomic_savez
+from jaxquad.tune import stress
 from jaxquad.tune.loss import TERMS, entry_channels
 from jaxquad.tune.problem import Problem, base_chattering, chattering_allowance, objective
 
@@ -58,6 +59,7 @@ class TuneResult(NamedTuple):
     columns: tuple[str, ...]  # history.csv header
     rows: np.ndarray  # (iterations, len(columns)) float64
     timings: list[tuple]  # (iteration, seconds) with iteration -1 = compile
+    stress: dict | None = None  # validation.stress: the screen's verdicts (stress.json)
 
 
 def clip_by_norm(max_norm: float) -> optax.GradientTransformation:
@@ -283,6 +285,8 @@ def run_gradient(
     cols = columns(problem.space)
     best_theta, best_val, val_latest = np.asarray(theta), np.full(K, np.inf), np.full(K, np.inf)
     rows: list[np.ndarray] = []
+    # every validated iterate with a finite feasible loss: the stress screen's candidates
+    cands = dict(theta=np.zeros((0, problem.space.size)), val=np.zeros(0), start=np.zeros(0, int))
     it0 = 0
     ckpt = out / CHECKPOINT if out is not None else None
     if resume and ckpt is not None and ckpt.exists():
@@ -294,6 +298,8 @@ def run_gradient(
         opt_state = jax.tree.unflatten(tdef, saved)
         best_theta, best_val, val_latest = z["best_theta"], z["best_val"], z["val_latest"]
         rows = list(z["rows"])
+        if "cand_theta" in z:
+            cands = dict(theta=z["cand_theta"], val=z["cand_val"], start=z["cand_start"])
     step, validate = build(problem, opt, cfg.optimizer)
     p, sc = problem.params, problem.scenario
     vs = jnp.asarray(val_seeds(cfg))
@@ -309,6 +315,10 @@ def run_gradient(
         better = np.isfinite(val_latest) & (val_latest < best_val)
         best_val = np.where(better, val_latest, best_val)
         best_theta = np.where(better[:, None], np.asarray(theta), best_theta)
+        ok = np.flatnonzero(np.isfinite(val_latest))
+        cands["theta"] = np.concatenate([cands["theta"], np.asarray(theta, np.float64)[ok]])
+        cands["val"] = np.concatenate([cands["val"], val_latest[ok]])
+        cands["start"] = np.concatenate([cands["start"], ok])
 
     n_it = cfg.optimizer.iterations
     for it in range(it0, n_it):
@@ -340,16 +350,30 @@ def run_gradient(
                 best_val=best_val,
                 val_latest=val_latest,
                 rows=np.stack(rows),
+                cand_theta=cands["theta"],
+                cand_val=cands["val"],
+                cand_start=cands["start"],
                 **{f"opt_{i}": np.asarray(a) for i, a in enumerate(leaves)},
             )
             if on_rows is not None:
                 on_rows(cols, np.stack(rows))
     do_validate(theta)  # the final iterate competes too
     k = int(np.argmin(best_val))
-    if np.isfinite(best_val[k]):
+    info = None
+    if stress.enabled(cfg):  # the best candidate that passes the screen
+        order = np.argsort(cands["val"], kind="stable")
+        t1 = time.perf_counter()
+        i, info = stress.screen(cfg, problem, cands["theta"][order])
+        timings.append((-3, time.perf_counter() - t1))
+        k, theta_k = (
+            (int(cands["start"][order[i]]), cands["theta"][order[i]]) if i >= 0 else (-1, None)
+        )
+    elif np.isfinite(best_val[k]):
         theta_k = best_theta[k]
-    else:  # no iterate validated finite (and within the chattering limit): the base gains
-        k, theta_k = -1, problem.space.to_log(problem.params.gains)
+    else:
+        k = -1
+    if k < 0:  # no iterate validated finite (within the limits, through the screen): the base
+        theta_k = problem.space.to_log(problem.params.gains)
     return TuneResult(
         np.asarray(theta_k, np.float64),
         k,
@@ -357,4 +381,5 @@ def run_gradient(
         cols,
         np.stack(rows) if rows else np.zeros((0, len(cols))),
         timings,
+        info,
     )
