@@ -103,7 +103,9 @@ def test_smoke_run_through_the_cli(tmp_path):
 
 def test_resume_after_kill_is_bit_identical(tmp_path):
     """Also with the random-search initialiser (``starts.init = "random"``): the resumed run
-    restores the starts from the checkpoint instead of searching again."""
+    restores the starts from the checkpoint instead of searching again; and with the stress
+    screen, whose candidates (every validated iterate) come back from the checkpoint:
+    ``stress.json`` is bit-identical too."""
     opt = {"iterations": 14, "checkpoint_every": 2}
     cfg = _variant(
         tmp_path,
@@ -112,6 +114,7 @@ def test_resume_after_kill_is_bit_identical(tmp_path):
         heldout={"seeds": 0},
         starts={"init": "random"},
         random={"samples": 7, "chunk": 4},
+        validation={"stress": {"seeds": 2, "scale": 1.5, "chunk": 2}},
     )
     ref = tmp_path / "ref"
     assert _tune(cfg, "--out", ref).wait(timeout=600) == 0
@@ -135,10 +138,15 @@ def test_resume_after_kill_is_bit_identical(tmp_path):
     assert 4 <= killed_at < 14
     assert not (out / "gains.toml").exists()
     assert _tune(cfg, "--out", out, "--resume").wait(timeout=600) == 0
-    for f in ("gains.toml", "history.csv"):
+    for f in ("gains.toml", "history.csv", "stress.json"):
         assert (out / f).read_bytes() == (ref / f).read_bytes(), f
     timings = np.genfromtxt(ref / "timings.csv", delimiter=",", names=True)
     assert timings["iteration"][0] == -2  # the random search ran (once, before the loop)
+    import json
+
+    st = json.loads((ref / "stress.json").read_text())
+    # 14 iterations, validation every 2 (+ the final iterate), 2 starts: up to 16 candidates
+    assert 1 <= len(st["candidates"]) <= 16 and st["passed"] >= 0
 
 
 def _stress(**fields) -> dict:

@@ -362,6 +362,8 @@ def run_gradient(
     info = None
     if stress.enabled(cfg):  # the best candidate that passes the screen
         order = np.argsort(cands["val"], kind="stable")
+        # an iterate validated twice (a line search that stood still) is screened once
+        order = order[np.sort(np.unique(cands["theta"][order], axis=0, return_index=True)[1])]
         t1 = time.perf_counter()
         i, info = stress.screen(cfg, problem, cands["theta"][order])
         timings.append((-3, time.perf_counter() - t1))
