@@ -186,6 +186,7 @@ def _stress(**fields) -> dict:
         ({"optimizer": {"line_search": [-1.0, 1.0]}}, "optimizer.line_search.0"),
         ({"validation": {"max_chattering": [1.0, -1.0, 1.0, 1.0]}}, "validation.max_chattering.1"),
         ({"validation": {"max_chattering_seed": [2.0, 2.0]}}, "validation.max_chattering_seed"),
+        ({"validation": {"max_diverged": -1}}, "validation.max_diverged"),
         (_stress(scale=0.0), "validation.stress.scale"),
         (
             {"validation": {"stress": {"seeds": 4, "seed_start": 200000}}},
@@ -478,7 +479,7 @@ def test_hard_chattering_limit_picks_the_best_feasible_set_by_hand(smoke_ranking
     rest wins. A limit that binds on the unconstrained winner moves the pick; a limit
     nothing meets leaves the base gains."""
     from jaxquad.tune import search
-    from jaxquad.tune.loop import ChatteringLimit, feasible_loss, val_seeds
+    from jaxquad.tune.loop import Limits, feasible_loss, val_seeds
     from jaxquad.tune.loss import loss_terms
 
     data, cfg, pb, rk = smoke_ranking
@@ -508,9 +509,15 @@ def test_hard_chattering_limit_picks_the_best_feasible_set_by_hand(smoke_ranking
         np.testing.assert_allclose(res.val_loss, np.where(ok, tots, np.inf), rtol=1e-6)
     # nothing feasible: inf everywhere, and run_random falls back to row 0 (the base)
     ch, chs = np.mean(per_seed[1:], 1), per_seed[1:]
-    for lim in (ChatteringLimit(mean=np.zeros(4)), ChatteringLimit(seed=np.zeros(chs.shape[1:]))):
-        assert not np.isfinite(feasible_loss(tots, ch, chs, lim)).any()
-    np.testing.assert_array_equal(feasible_loss(tots, ch, chs, None), tots)
+    dv = np.array([0, 1, 0, 2])  # diverged validation seeds per set (made up)
+    for lim in (Limits(mean=np.zeros(4)), Limits(seed=np.zeros(chs.shape[1:]))):
+        assert not np.isfinite(feasible_loss(tots, ch, chs, dv, lim)).any()
+    np.testing.assert_array_equal(feasible_loss(tots, ch, chs, dv, None), tots)
+    # validation.max_diverged: a set diverging on more seeds than allowed is dropped
+    want = np.where(dv <= 1, tots, np.inf)
+    np.testing.assert_array_equal(feasible_loss(tots, ch, chs, dv, Limits(diverged=1)), want)
+    np.testing.assert_array_equal(feasible_loss(tots, ch, chs, dv, Limits(diverged=0))[[1, 3]],
+                                  [np.inf, np.inf])  # fmt: skip
 
 
 def test_stress_verdict_closed_form():
@@ -561,8 +568,8 @@ def test_stress_screen_picks_the_first_candidate_that_passes_by_hand(smoke_ranki
     fam = c.stress_family()
     for f in STRESS_SCALED:
         assert getattr(fam, f) == tuple(1.5 * a for a in getattr(pb.family, f))
-    sets = np.concatenate([rk.thetas[:1], rk.thetas[order]])
-    g = pb.space.from_log(jnp.asarray(sets, pb.dtype), p.gains)
+    g = pb.space.from_log(jnp.asarray(rk.thetas[order], pb.dtype), p.gains)
+    g = jq.stack_gains([p.gains, *(jax.tree.map(lambda a, i=i: a[i], g) for i in range(4))])
     seeds = np.arange(300000, 300003, dtype=np.int32)
     m = jq.evaluate(pb.controller, p, sc, seeds, g, family=fam, cfg=pb.val_sim)
     ch = np.asarray(m["chattering"], np.float64)[:, :, 0]
@@ -584,3 +591,39 @@ def test_stress_screen_picks_the_first_candidate_that_passes_by_hand(smoke_ranki
     c = parse_tune_config(dict(data, validation={**data["validation"], "stress": stress}))
     res = search.run_random(c, pb)
     assert res.start == 0 and res.stress["passed"] == -1 and len(res.stress["candidates"]) == 4
+
+
+def test_a_result_that_is_the_base_gains_is_them_bit_for_bit(monkeypatch, tmp_path):
+    """When tuning falls back to the base gains (nothing met the limits), ``gains.toml`` is
+    Table 2 exactly: exp(log(x)) in float32 is not x for every gain (gamma_eta and
+    gamma_alpha of Table 2 came back 1 ulp off before)."""
+    from jaxquad.tune import loop
+    from jaxquad.tune.api import tune
+
+    data = tomllib.loads(SMOKE.read_text())
+    data["variables"] = {
+        f: "all" for f in ("lam", "gamma_f", "gamma_eta", "gamma_alpha", "gamma_mu")
+    }
+    data["heldout"] = {"seeds": 0}
+    cfg = parse_tune_config(data)
+
+    def fallback(cfg, problem, *a, **k):
+        theta = problem.space.to_log(problem.params.gains)
+        return loop.TuneResult(theta, -1, np.full(2, np.inf), (), np.zeros((0, 0)), [])
+
+    monkeypatch.setattr(loop, "run_gradient", fallback)
+    res = tune(cfg, tmp_path / "out")
+    base = jq.make("ptcm", dtype="float32")[1].gains
+    written = jq.make("ptcm", config=tmp_path / "out" / "gains.toml", dtype="float32")[1].gains
+    for f in base._fields:
+        np.testing.assert_array_equal(
+            np.asarray(getattr(res.gains, f)), np.asarray(getattr(base, f))
+        )
+        np.testing.assert_array_equal(np.asarray(getattr(written, f)), np.asarray(getattr(base, f)))
+    # and what the fix is for: the round trip through float32 log-gains is not exact
+    pb = res.problem
+    g = pb.space.from_log(np.asarray(pb.space.to_log(base), np.float32), base)
+    assert any(
+        not np.array_equal(np.asarray(getattr(g, f)), np.asarray(getattr(base, f)))
+        for f in base._fields
+    )

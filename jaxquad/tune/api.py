@@ -50,7 +50,10 @@ def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=N
     else:
         res = run_random(cfg, problem, progress=progress)
     base = problem.params.gains
-    tuned = problem.space.from_log(np.asarray(res.theta, problem.dtype), base)
+    if np.array_equal(res.theta, problem.space.to_log(base)):
+        tuned = base  # the base gains themselves: exp(log(x)) is not x in float32
+    else:
+        tuned = problem.space.from_log(np.asarray(res.theta, problem.dtype), base)
     summary = m = None
     if cfg.heldout.seeds:
         t0 = time.perf_counter()
@@ -70,7 +73,7 @@ def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=N
             val = float(np.min(res.val_loss))
             header += f"start {res.start}, validation loss {val:.6g}"
         else:
-            header += "no set met validation.max_chattering(_seed) (or all diverged): base gains"
+            header += "no set met validation's limits (or all diverged): base gains"
         outputs.atomic_write(out / "gains.toml", outputs.gains_toml(cfg.controller, tuned, header))
         outputs.write_csv(out / "timings.csv", ("iteration", "seconds"), res.timings)
         if len(res.rows):

@@ -73,8 +73,9 @@ def run(args) -> int:
         bar.close()
     if not np.isfinite(res.result.val_loss).any():
         v = cfg.validation
-        limited = v.max_chattering is not None or v.max_chattering_seed is not None
-        why = "met validation.max_chattering(_seed)" if limited else "stayed finite"
+        limits = (v.max_chattering, v.max_chattering_seed, v.max_diverged)
+        limited = any(x is not None for x in limits)
+        why = "met validation's limits" if limited else "stayed finite"
         print(f"warning: no set {why} on the validation seeds: the result is the base gains")
     st = res.result.stress
     if st is not None:

@@ -101,6 +101,8 @@ class Validation(_M):
     # max_chattering_seed_j x the base gains' index on that seed (catches the rare seed that
     # bursts into chattering, which a seed mean of a few seeds hides). None: off
     max_chattering_seed: Weights4 | None = None
+    # a set that diverges on more than this many validation seeds is never picked. None: off
+    max_diverged: NonNeg | None = None
     stress: Stress = Stress()
 
 

@@ -136,65 +136,76 @@ def val_seeds(cfg) -> np.ndarray:
     return np.arange(v.seed_start, v.seed_start + v.seeds, dtype=np.int32)
 
 
-class ChatteringLimit(NamedTuple):
-    """The hard chattering limits at selection, in TV / s on the validation seeds and
-    window: ``mean`` (4,) on a set's seed-mean index (``validation.max_chattering``),
-    ``seed`` (S, 4) on each seed's index (``validation.max_chattering_seed``); None: off."""
+class Limits(NamedTuple):
+    """The hard limits at selection, on the validation seeds and window: ``mean`` (4,) on a
+    set's seed-mean chattering index (``validation.max_chattering``), ``seed`` (S, 4) on
+    each seed's index (``validation.max_chattering_seed``), both in TV / s; ``diverged``
+    on the number of validation seeds a set diverges on (``validation.max_diverged``).
+    None: off."""
 
     mean: np.ndarray | None = None
     seed: np.ndarray | None = None
+    diverged: int | None = None
 
 
 def validation_reference(cfg, problem: Problem):
-    """``(tv_free (4,), limit)``: on the validation seeds and window, the loss's chattering
-    allowance (:func:`~jaxquad.tune.problem.chattering_allowance`) and the
-    :class:`ChatteringLimit` of ``validation.max_chattering`` x the base gains' seed-mean
-    index and ``validation.max_chattering_seed`` x the base gains' index seed by seed (None
-    when both are off). The validation seeds are fixed, so the base gains are rolled out
-    once per run, and only when ``loss.tv_relative`` or a limit needs them."""
+    """``(tv_free (4,), limits)``: on the validation seeds and window, the loss's chattering
+    allowance (:func:`~jaxquad.tune.problem.chattering_allowance`) and the :class:`Limits`
+    (None when all are off): ``validation.max_chattering`` x the base gains' seed-mean
+    index, ``validation.max_chattering_seed`` x the base gains' index seed by seed,
+    ``validation.max_diverged``. The validation seeds are fixed, so the base gains are
+    rolled out once per run, and only when ``loss.tv_relative`` or a chattering limit
+    needs them."""
     v, tv_free = cfg.validation, problem.weights["tv_free"]
-    if v.max_chattering is None and v.max_chattering_seed is None and not problem.tv_relative:
-        return tv_free, None
+    mean = seed = None
+    if v.max_chattering is not None or v.max_chattering_seed is not None or problem.tv_relative:
 
-    def f(s, p, sc):
-        c = base_chattering(problem, p, sc, s, problem.val_sim, per_seed=True)
-        return c, jnp.mean(c, 0)
+        def f(s, p, sc):
+            c = base_chattering(problem, p, sc, s, problem.val_sim, per_seed=True)
+            return c, jnp.mean(c, 0)
 
-    per_seed, base = jax.jit(f)(jnp.asarray(val_seeds(cfg)), problem.params, problem.scenario)
-    per_seed = np.asarray(per_seed, np.float64)
-    if problem.tv_relative:
-        tv_free = tv_free * base
-    ratio = lambda r: np.broadcast_to(np.asarray(r, np.float64), (4,))  # noqa: E731
-    mean = None if v.max_chattering is None else ratio(v.max_chattering) * np.asarray(base)
-    seed = None if v.max_chattering_seed is None else ratio(v.max_chattering_seed) * per_seed
-    if mean is None and seed is None:
+        seeds = jnp.asarray(val_seeds(cfg))
+        per_seed, base = jax.jit(f)(seeds, problem.params, problem.scenario)
+        per_seed = np.asarray(per_seed, np.float64)
+        if problem.tv_relative:
+            tv_free = tv_free * base
+        ratio = lambda r: np.broadcast_to(np.asarray(r, np.float64), (4,))  # noqa: E731
+        if v.max_chattering is not None:
+            mean = ratio(v.max_chattering) * np.asarray(base)
+        if v.max_chattering_seed is not None:
+            seed = ratio(v.max_chattering_seed) * per_seed
+    if mean is None and seed is None and v.max_diverged is None:
         return tv_free, None
-    return tv_free, ChatteringLimit(mean, seed)
+    return tv_free, Limits(mean, seed, v.max_diverged)
 
 
 def validation_terms(problem: Problem):
     """Jitted ``(theta, seeds, tv_free, params, scenario) -> (total (K,), chattering (K, 4),
-    chattering_seed (K, S, 4))`` of the K sets ``theta`` on the validation rollout, forward
-    only."""
+    chattering_seed (K, S, 4), diverged (K,))`` of the K sets ``theta`` on the validation
+    rollout, forward only (``diverged``: the number of seeds each set diverges on)."""
 
     def f(theta, seeds, tv_free, params, scenario):
         sim = problem.val_sim
         t = objective(problem, params, scenario, theta, seeds, sim=sim, tv_free=tv_free)[1]
-        return t["total"], t["chattering"], t["chattering_seed"]
+        return t["total"], t["chattering"], t["chattering_seed"], t["diverged"]
 
     return jax.jit(f)
 
 
-def feasible_loss(total, chattering, chattering_seed, limit: ChatteringLimit | None):
-    """(K,) validation loss: ``total`` where it is finite and, with a ``limit``, every
-    input's seed-mean ``chattering`` (K, 4) is within ``limit.mean`` and every seed's
-    ``chattering_seed`` (K, S, 4) within ``limit.seed``; inf elsewhere (never picked)."""
+def feasible_loss(total, chattering, chattering_seed, diverged, limits: Limits | None):
+    """(K,) validation loss: ``total`` where it is finite and, with ``limits``, every
+    input's seed-mean ``chattering`` (K, 4) is within ``limits.mean``, every seed's
+    ``chattering_seed`` (K, S, 4) within ``limits.seed``, and the number of diverged
+    validation seeds ``diverged`` (K,) at most ``limits.diverged``; inf elsewhere (never
+    picked)."""
     total = np.asarray(total, np.float64)
     ok = np.isfinite(total)
-    if limit is not None and limit.mean is not None:
-        ok &= np.all(np.asarray(chattering, np.float64) <= limit.mean, 1)
-    if limit is not None and limit.seed is not None:
-        ok &= np.all(np.asarray(chattering_seed, np.float64) <= limit.seed, (1, 2))
+    if limits is not None and limits.mean is not None:
+        ok &= np.all(np.asarray(chattering, np.float64) <= limits.mean, 1)
+    if limits is not None and limits.seed is not None:
+        ok &= np.all(np.asarray(chattering_seed, np.float64) <= limits.seed, (1, 2))
+    if limits is not None and limits.diverged is not None:
+        ok &= np.asarray(diverged) <= limits.diverged
     return np.where(ok, total, np.inf)
 
 

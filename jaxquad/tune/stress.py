@@ -56,10 +56,10 @@ def screen(cfg, problem: Problem, thetas: np.ndarray) -> tuple[int, dict]:
     st = cfg.validation.stress
     family = cfg.stress_family()
     seeds = jnp.asarray(np.arange(st.seed_start, st.seed_start + st.seeds, dtype=np.int32))
-    base = problem.space.to_log(problem.params.gains)
 
-    def f(theta, seeds, params, scenario):
-        g = problem.space.from_log(theta, params.gains)
+    def f(theta, seeds, params, scenario):  # the base gains exactly, then the candidates
+        cand = problem.space.from_log(theta, params.gains)
+        g = jax.tree.map(lambda b, c: jnp.concatenate([b[None], c]), params.gains, cand)
         m = jq.evaluate(
             problem.controller, params, scenario, seeds, g, family=family, cfg=problem.val_sim
         )
@@ -78,7 +78,7 @@ def screen(cfg, problem: Problem, thetas: np.ndarray) -> tuple[int, dict]:
     for c in range(0, len(thetas), st.chunk):
         rows = thetas[c : c + st.chunk]
         pad = np.concatenate([rows, np.repeat(rows[-1:], st.chunk - len(rows), 0)])
-        x = jnp.asarray(np.concatenate([base[None], pad]), problem.dtype)
+        x = jnp.asarray(pad, problem.dtype)
         ch, dv = f(x, seeds, problem.params, problem.scenario)
         passed, extra, worst = _verdict(ch, dv, st)
         info["base_diverged"] = int(np.asarray(dv)[0].sum())
