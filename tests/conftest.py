@@ -1,18 +1,12 @@
 """Numerics for the suite: x64 is enabled so reference tests can ask for float64 explicitly;
 code under test is always called with explicit dtypes. Tolerances per dtype live in TOL.
 
-In-process tests share the persistent compilation cache of the subprocess tests
-(``JAXQUAD_TEST_JAX_CACHE``, default ``$TMPDIR/jaxquad-test-cache``): a program that two
-tests build (a new ``jit`` of the same function, or the same rollout in another file) is
-compiled once per run of the suite, and not again in the next run on the same machine.
-
 ``JAXQUAD_TEST_X64=0`` leaves x64 off (the default user path) and collects only the float32
 suite in ``tests/f32``; otherwise ``tests/f32`` is skipped at collection. ``make test`` runs
 both: ``pytest`` and ``JAXQUAD_TEST_X64=0 pytest tests/f32``.
 """
 
 import os
-import tempfile
 from pathlib import Path
 
 import jax
@@ -24,12 +18,6 @@ F32_DIR = Path(__file__).parent / "f32"
 
 if X64:
     jax.config.update("jax_enable_x64", True)
-
-CACHE = os.environ.get(
-    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-test-cache")
-)
-jax.config.update("jax_compilation_cache_dir", CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)  # the large programs
 
 
 def pytest_ignore_collect(collection_path, config):
