@@ -16,13 +16,12 @@ lanes, so a seed's numbers do not depend on the chunk it ran in: resuming, or an
 size, gives the same numbers bit for bit (tested).
 
 Files: ``DIR/chunks/chunk_<c>.npz`` (``m_<metric>``, ``e``, ``seeds``, ``controller``,
-``fingerprint``), via :func:`jaxquad.files.atomic_write`.
+``fingerprint``), via :func:`jaxquad.files.atomic_savez`.
 ``JAXQUAD_REPORT_CHUNK_PAUSE`` (seconds) sleeps after every chunk write (a test hook).
 """
 
 from __future__ import annotations
 
-import io
 import os
 import sys
 import time
@@ -36,7 +35,7 @@ from tqdm.auto import tqdm
 
 import jaxquad as jq
 from jaxquad.batch import compile_per_device, signature
-from jaxquad.files import atomic_write
+from jaxquad.files import atomic_savez
 from jaxquad.plant.disturbance import disturbances, true_params
 from jaxquad.plant.family import sample_scenario
 from jaxquad.sim.batched import evaluate_pairs
@@ -93,9 +92,7 @@ def _write(out: Path, c: int, name: str, seeds, m, e, fingerprint: str) -> None:
     data = {f"m_{k}": v[: len(seeds)] for k, v in m._asdict().items()}
     data.update(e=e[: len(seeds)], seeds=seeds, controller=np.asarray(name))
     data["fingerprint"] = np.asarray(fingerprint)
-    buf = io.BytesIO()
-    np.savez(buf, **data)
-    atomic_write(chunk_path(out, c), buf.getvalue())
+    atomic_savez(chunk_path(out, c), **data)
 
 
 def run_chunks(cfg, base_cfg, out: Path, fingerprint: str, progress: bool = True) -> dict:

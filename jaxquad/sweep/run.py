@@ -77,10 +77,6 @@ def read_chunk(path: Path) -> dict:
         return {k: z[k] for k in z.files}
 
 
-def _write_chunk(path: Path, data: dict) -> None:
-    atomic_savez(path, **data)
-
-
 def _program(base, cfg: jq.SimConfig, args):
     """The compiled evaluation of one chunk (cached by value: controller, family structure,
     SimConfig, shapes); returns ``(executable, compile seconds)``."""
@@ -122,7 +118,7 @@ def run_chunks(cfg, base_cfg, space, out: Path, ids, fingerprint: str, progress=
         data = {f"m_{k}": v for k, v in m._asdict().items()}
         data.update(controller=np.asarray(name), points=idx, seeds=seeds)
         data["fingerprint"] = np.asarray(fingerprint)
-        _write_chunk(chunk_path(out, c), data)
+        atomic_savez(chunk_path(out, c), **data)
         stats["env_steps"] += len(idx) * len(seeds) * steps_per_run
         stats["chunks_run"] += 1
         stats["run_s"] = time.perf_counter() - start

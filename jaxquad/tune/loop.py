@@ -187,7 +187,8 @@ def validation_terms(problem: Problem):
     def f(theta, seeds, tv_free, params, scenario):
         sim = problem.val_sim
         t = objective(problem, params, scenario, theta, seeds, sim=sim, tv_free=tv_free)[1]
-        return t["total"], t["chattering"], t["chattering_seed"], t["diverged"]
+        c = t["chattering_seed"]
+        return t["total"], jnp.mean(c, 1), c, t["diverged"]
 
     return jax.jit(f)
 
@@ -369,22 +370,14 @@ def run_gradient(
             if on_rows is not None:
                 on_rows(cols, np.stack(rows))
     do_validate(theta)  # the final iterate competes too
-    k = int(np.argmin(best_val))
-    info = None
+    k, info = int(np.argmin(best_val)), None
     if stress.enabled(cfg):  # the best candidate that passes the screen
-        order = np.argsort(cands["val"], kind="stable")
-        # an iterate validated twice (a line search that stood still) is screened once
-        order = order[np.sort(np.unique(cands["theta"][order], axis=0, return_index=True)[1])]
         t1 = time.perf_counter()
-        i, info = stress.screen(cfg, problem, cands["theta"][order])
+        i, info = stress.screen(cfg, problem, cands["theta"], cands["val"])
         timings.append((-3, time.perf_counter() - t1))
-        k, theta_k = (
-            (int(cands["start"][order[i]]), cands["theta"][order[i]]) if i >= 0 else (-1, None)
-        )
-    elif np.isfinite(best_val[k]):
-        theta_k = best_theta[k]
+        k, theta_k = (int(cands["start"][i]), cands["theta"][i]) if i >= 0 else (-1, None)
     else:
-        k = -1
+        k, theta_k = (k, best_theta[k]) if np.isfinite(best_val[k]) else (-1, None)
     if k < 0:  # no iterate validated finite (within the limits, through the screen): the base
         theta_k = problem.space.to_log(problem.params.gains)
     return TuneResult(

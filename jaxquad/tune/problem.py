@@ -104,7 +104,6 @@ def objective(
     w = dict(problem.weights, tv_free=tv_free)
     terms = loss_terms(m, w)
     terms["diverged"] = jnp.sum(m["diverged"], 1)
-    terms["chattering"] = jnp.mean(m["chattering"][:, :, 0], 1)  # (K, 4) seed-mean index
     terms["chattering_seed"] = m["chattering"][:, :, 0]  # (K, S, 4) each seed's index
     if channels:
         terms["channels"] = channel_losses(m, w)

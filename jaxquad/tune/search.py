@@ -133,11 +133,9 @@ def run_random(cfg, problem: Problem, progress=None) -> TuneResult:
     k = int(top[np.argmin(val)]) if np.isfinite(val).any() else 0  # 0: the base gains
     info = None
     if stress.enabled(cfg):  # the best re-ranked set that passes the screen
-        order = np.argsort(val, kind="stable")
-        order = order[np.isfinite(val[order])]
         t1 = time.perf_counter()
-        i, info = stress.screen(cfg, problem, vt[order])
+        i, info = stress.screen(cfg, problem, vt, val)
         rk.timings.append((-3, time.perf_counter() - t1))
-        k = int(top[order[i]]) if i >= 0 else 0
+        k = int(top[i]) if i >= 0 else 0
     cols = columns(problem.space)
     return TuneResult(thetas[k], k, val, cols, np.stack(rk.rows), rk.timings, info)

@@ -48,11 +48,22 @@ def _verdict(chattering, diverged, st) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return passed, extra, worst
 
 
-def screen(cfg, problem: Problem, thetas: np.ndarray) -> tuple[int, dict]:
-    """``(index, info)``: the first row of ``thetas`` (M, n), in order, that passes the
-    screen (-1 if none), and ``info`` for ``stress.json`` (the family, the base gains'
-    divergences, and per screened candidate its extra divergences and worst per-seed
-    chattering ratios)."""
+def screen(cfg, problem: Problem, thetas: np.ndarray, val: np.ndarray) -> tuple[int, dict]:
+    """``(index, info)``: the row of ``thetas`` (M, n) that passes the screen first in the
+    order of the validation losses ``val`` (M,) (lowest first; rows with a non-finite loss
+    are not candidates, a repeated row is screened once), -1 if none; and ``info`` for
+    ``stress.json`` (the family, the base gains' divergences, and per screened candidate,
+    in that order, its extra divergences and worst per-seed chattering ratios)."""
+    order = np.argsort(val, kind="stable")
+    order = order[np.isfinite(val[order])]
+    # an iterate validated twice (a line search that stood still) is screened once
+    order = order[np.sort(np.unique(thetas[order], axis=0, return_index=True)[1])]
+    i, info = _first_pass(cfg, problem, thetas[order])
+    return (int(order[i]) if i >= 0 else -1), info
+
+
+def _first_pass(cfg, problem: Problem, thetas: np.ndarray) -> tuple[int, dict]:
+    """The first row of ``thetas`` (in order) that passes, -1 if none, and ``info``."""
     st = cfg.validation.stress
     family = cfg.stress_family()
     seeds = jnp.asarray(np.arange(st.seed_start, st.seed_start + st.seeds, dtype=np.int32))
