@@ -25,8 +25,10 @@
 # `jaxquad.tune.tune(cfg)` is the whole workflow of `jaxquad tune CONFIG.toml --out DIR`
 # (docs/tuning.md); with no `out` it writes nothing and returns everything.
 #
-# **Size knob.** `JAXQUAD_FAST=1` (the test suite) runs 3 iterations on 0.3-s rollouts
-# with a handful of seeds: it checks that the notebook runs, the numbers mean nothing. The
+# **Size knob.** `JAXQUAD_FAST=1` (the test suite) runs a few iterations on 0.3-s rollouts
+# with a handful of seeds (for PTCM the suite's own `sweeps/tune_smoke.toml`, whose
+# compiled programs the suite shares): it checks that the notebook runs, the numbers mean
+# nothing. The
 # full size (a 63-set random search with per-channel composition, then 8 Adam iterations
 # of 2 starts on 10-s training rollouts, each with a per-channel line search; 32 held-out
 # seeds of 80 s) takes several minutes per controller on a 2-core machine, a good part of

@@ -33,6 +33,7 @@ def test_make_reads_a_config(tmp_path):
     np.testing.assert_array_equal(params.gains.lam, [40, 20, 20, 10, 6, 6])
 
 
+@pytest.mark.optimized  # two programs agree to a few ulps (1e-5 apart at -O0)
 def test_evaluate_equals_batch_run_and_does_not_recompile(ptcm32):
     ctrl, params, sc = ptcm32
     gains = jq.grid_gains(params.gains, {"lam_x": [4.0, 6.0]})

@@ -27,6 +27,9 @@ GAINS = batch.grid_gains(PARAMS.gains, {"lam_z": [30.0, 48.0]})
 SEEDS = np.arange(6)
 run = functools.partial(batch.run, CTRL, PARAMS, family=FAMILY, cfg=CFG, lanes=2, progress=False)
 
+# bit for bit across chunkings, lane widths, devices and programs: as users compile it
+pytestmark = pytest.mark.optimized
+
 
 def exploding(gains):
     """A gain set that leaves the envelope within the horizon (negative sliding slopes)."""

@@ -54,6 +54,7 @@ def test_keys_from_seeds_are_jax_random_keys():
         np.testing.assert_array_equal(k, jax.random.key_data(jax.random.key(s)), err_msg=str(s))
 
 
+@pytest.mark.optimized  # one draw and a batch of draws, bit for bit
 def test_seed_gives_the_same_scenario_in_any_batch(draws):
     base, batch = draws
     alone = jax.jit(lambda k: sample_scenario(k, base, NOISY))(jax.random.key(5))

@@ -107,6 +107,7 @@ def test_lower_le_upper_everywhere(dtype):
     assert np.all(np.isfinite(lo) & np.isfinite(up))
 
 
+@pytest.mark.optimized  # two programs bit for bit (1 ulp apart at -O0)
 def test_uncertain_mean_upper_is_one_on_the_interval(dtype):
     lo_m, hi_m = [-1.0, 0.25, 2.0], [0.5, 0.25, 3.0]  # the middle set has a point mean
     p = IT2Gaussian.uncertain_mean(lo_m, hi_m, 0.4, dtype=dtype)

@@ -8,26 +8,21 @@
 * Execution: every notebook runs top to bottom at ``JAXQUAD_FAST=1`` on the venv's
   ``python3`` kernel; any cell error fails the test. A last cell, added here, checks that
   the kernel imported jaxquad from this checkout, that x64 is still off and that the
-  inline backend is in use. The kernels share a persistent JAX compilation cache
-  (``JAXQUAD_TEST_JAX_CACHE``, default ``$TMPDIR/jaxquad-test-cache``), set
-  through the environment here and never in a notebook.
+  inline backend is in use. The kernels share the suite's persistent JAX compilation cache
+  (``JAXQUAD_TEST_JAX_CACHE``, conftest.py), inherited through the environment and never
+  set in a notebook.
 """
 
 import ast
 import importlib.util
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.py"))
-CACHE = os.environ.get(
-    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-test-cache")
-)
 
 #: what a notebook may import from jaxquad (public packages and the documented report API)
 PUBLIC = {
@@ -161,9 +156,8 @@ def test_notebook_runs_fast(path, tmp_path):
     import nbformat
 
     ex = _load_executor()
-    env = {"JAX_COMPILATION_CACHE_DIR": CACHE, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
     out = tmp_path / f"{path.stem}.ipynb"  # kept by pytest's tmp_path for a look after a failure
-    nb, _ = ex.execute(path, out, fast=True, env=env, timeout=900, append=CHECK)
+    nb, _ = ex.execute(path, out, fast=True, timeout=900, append=CHECK)
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
     assert not [o for o in outputs if o.output_type == "error"]
     pictures = sum("image/png" in o.get("data", {}) for o in outputs)

@@ -4,9 +4,8 @@ Wilson), and on a tiny report (8 seeds x 1 s, one compiled program per controlle
 parses, embeds its PNGs and shows the numbers of ``report.json``; a seed's numbers do not
 depend on the chunk size; ``kill -9`` + ``--resume`` gives the same report bit for bit.
 
-Runs are subprocesses on one XLA device sharing a persistent JAX compilation cache
-(``JAXQUAD_TEST_JAX_CACHE``, default ``$TMPDIR/jaxquad-test-cache``): only the first
-run of this file compiles.
+Runs are subprocesses on one XLA device sharing the suite's persistent JAX compilation cache
+(``JAXQUAD_TEST_JAX_CACHE``, conftest.py): only the first run of this file compiles.
 """
 
 import base64
@@ -16,7 +15,6 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from html.parser import HTMLParser
 from pathlib import Path
@@ -29,9 +27,6 @@ from jaxquad.report import html, stats
 from jaxquad.tune.outputs import gains_toml
 
 ROOT = Path(__file__).resolve().parents[1]
-CACHE = os.environ.get(
-    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-test-cache")
-)
 TINY = """\
 controllers = ["ptcm", "cmtc"]
 seeds = 8
@@ -49,8 +44,7 @@ bootstrap = 200
 
 
 def _env(**extra):
-    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=CACHE, **extra)
-    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    env = dict(os.environ, **extra)  # with the suite's compilation cache (conftest.py)
     env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"  # the cache needs one device
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     env.pop("JAX_ENABLE_X64", None)

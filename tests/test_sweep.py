@@ -2,9 +2,9 @@
 nothing written, and the smoke sweep's ``results.csv`` is bit-identical after ``kill -9`` +
 ``--resume``, across ``--shard`` + ``merge`` and across two ``jax.distributed`` processes.
 
-Every run is a subprocess of the smoke config (one compiled program); they share a
-persistent JAX compilation cache (``JAXQUAD_TEST_JAX_CACHE``, default
-``$TMPDIR/jaxquad-test-cache``), so only the first run of this file compiles.
+Every run is a subprocess of the smoke config (one compiled program); they share the
+suite's persistent JAX compilation cache (``JAXQUAD_TEST_JAX_CACHE``, conftest.py), so
+only the first run of this file compiles.
 """
 
 import os
@@ -12,7 +12,6 @@ import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 import tomllib
 from pathlib import Path
@@ -32,14 +31,10 @@ from jaxquad.sweep.space import _unit_sample, target
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "sweeps" / "sweep_smoke.toml"
 EXAMPLES = sorted((ROOT / "sweeps").glob("sweep_*.toml"))
-CACHE = os.environ.get(
-    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-test-cache")
-)
 
 
 def _env(**extra):
-    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=CACHE, **extra)
-    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    env = dict(os.environ, **extra)  # with the suite's compilation cache (conftest.py)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     env.pop("JAX_ENABLE_X64", None)
     return env

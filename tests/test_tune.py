@@ -1,16 +1,15 @@
 """``jaxquad tune``: the smoke run through the CLI, gradient vs central differences, no NaN
 gradient from a diverging start, bit-identical ``--resume`` after ``kill -9``, bad configs.
 
-The subprocess runs share a persistent JAX compilation cache (``JAXQUAD_TEST_JAX_CACHE``,
-default ``$TMPDIR/jaxquad-test-cache``): the first run of this file compiles the
-closed-loop gradient (~1-2 min on 2 cores), later runs reuse it.
+The runs, in-process and subprocess, share the suite's persistent JAX compilation cache
+(``JAXQUAD_TEST_JAX_CACHE``, conftest.py): the closed-loop gradient (~1-2 min on 2
+cores) compiles once per run of the suite.
 """
 
 import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 import tomllib
 from pathlib import Path
@@ -27,14 +26,10 @@ from jaxquad.tune import make_problem, objective, parse_tune_config
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "sweeps" / "tune_smoke.toml"
-CACHE = os.environ.get(
-    "JAXQUAD_TEST_JAX_CACHE", str(Path(tempfile.gettempdir()) / "jaxquad-test-cache")
-)
 
 
 def _env():
-    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=CACHE)
-    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    env = dict(os.environ)  # with the suite's compilation cache (conftest.py)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     return env
 
@@ -74,19 +69,29 @@ def _toml(v):
     return repr(v)
 
 
-def test_smoke_run_through_the_cli(tmp_path):
-    out = tmp_path / "smoke"
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    """``(out, stdout)`` of ``jaxquad tune sweeps/tune_smoke.toml``, uninterrupted: the smoke
+    test reads it and the kill/resume test compares against it."""
+    out = tmp_path_factory.mktemp("tune") / "smoke"
     p = _tune(SMOKE, "--out", out, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     stdout, stderr = p.communicate(timeout=600)
     assert p.returncode == 0, stderr
+    return out, stdout
+
+
+def test_smoke_run_through_the_cli(smoke_run):
+    out, stdout = smoke_run
     for f in ("gains.toml", "history.csv", "timings.csv", "loss.png", "heldout.json"):
         assert (out / f).stat().st_size > 0, f
     assert "tracking_improvement" in stdout
     # gains.toml is a config fragment simulate accepts, with the tuned values
     cfg = jq.load_config(out / "gains.toml")
     hist = np.genfromtxt(out / "history.csv", delimiter=",", names=True)
-    assert len(hist) == 3 and np.all(np.isfinite(hist["total"]))
+    assert len(hist) == 14 and np.all(np.isfinite(hist["total"]))
     assert cfg.ptcm.gamma_f == [5, 6, 8, 6, 2, 2]  # not tuned: Table 2
+    timings = np.genfromtxt(out / "timings.csv", delimiter=",", names=True)
+    assert timings["iteration"][0] == -2  # the random search ran (once, before the loop)
     import json
 
     def _no_nan(c):
@@ -97,29 +102,22 @@ def test_smoke_run_through_the_cli(tmp_path):
     assert set(h["diverged"]) == {"tuned", "table2"}
     assert len(h["tracking_improvement_ci"]) == 2
     assert set(h["chattering_ratio"]) == {"u1", "u2", "u3", "u4"}
+    st = json.loads((out / "stress.json").read_text(), parse_constant=_no_nan)
+    # 14 iterations, validation every 2 (+ the final iterate), 2 starts: up to 16 candidates
+    assert 1 <= len(st["candidates"]) <= 16 and st["passed"] >= 0
     # an existing non-empty --out without --resume is refused
     assert main(["tune", str(SMOKE), "--out", str(out)]) == 2
 
 
-def test_resume_after_kill_is_bit_identical(tmp_path):
-    """Also with the random-search initialiser (``starts.init = "random"``): the resumed run
-    restores the starts from the checkpoint instead of searching again; and with the stress
-    screen, whose candidates (every validated iterate) come back from the checkpoint:
-    ``stress.json`` is bit-identical too."""
-    opt = {"iterations": 14, "checkpoint_every": 2}
-    cfg = _variant(
-        tmp_path,
-        "long.toml",
-        optimizer=opt,
-        heldout={"seeds": 0},
-        starts={"init": "random"},
-        random={"samples": 7, "chunk": 4},
-        validation={"stress": {"seeds": 2, "scale": 1.5, "chunk": 2}},
-    )
-    ref = tmp_path / "ref"
-    assert _tune(cfg, "--out", ref).wait(timeout=600) == 0
+def test_resume_after_kill_is_bit_identical(smoke_run, tmp_path):
+    """The smoke config killed (``kill -9``) after its checkpoint of iteration 4 or later,
+    then ``--resume``: the same files as the uninterrupted run, bit for bit. The smoke
+    config has the random-search initialiser (the resumed run restores the starts from the
+    checkpoint instead of searching again) and the stress screen, whose candidates (every
+    validated iterate) come back from the checkpoint: ``stress.json`` is bit-identical too."""
+    ref, _ = smoke_run
     out = tmp_path / "killed"
-    p = _tune(cfg, "--out", out)
+    p = _tune(SMOKE, "--out", out)
     ckpt = out / "checkpoint.npz"
     deadline = time.monotonic() + 600
     while time.monotonic() < deadline and p.poll() is None:
@@ -137,16 +135,14 @@ def test_resume_after_kill_is_bit_identical(tmp_path):
     killed_at = int(np.load(ckpt)["iteration"])
     assert 4 <= killed_at < 14
     assert not (out / "gains.toml").exists()
-    assert _tune(cfg, "--out", out, "--resume").wait(timeout=600) == 0
+    assert _tune(SMOKE, "--out", out, "--resume").wait(timeout=600) == 0
     for f in ("gains.toml", "history.csv", "stress.json"):
         assert (out / f).read_bytes() == (ref / f).read_bytes(), f
-    timings = np.genfromtxt(ref / "timings.csv", delimiter=",", names=True)
-    assert timings["iteration"][0] == -2  # the random search ran (once, before the loop)
     import json
 
-    st = json.loads((ref / "stress.json").read_text())
-    # 14 iterations, validation every 2 (+ the final iterate), 2 starts: up to 16 candidates
-    assert 1 <= len(st["candidates"]) <= 16 and st["passed"] >= 0
+    held = [json.loads((d / "heldout.json").read_text()) for d in (out, ref)]
+    assert [h.pop("seconds") > 0 for h in held] == [True, True]  # the one wall-clock field
+    assert held[0] == held[1]
 
 
 def _stress(**fields) -> dict:
@@ -375,6 +371,7 @@ def smoke_ranking():
     from jaxquad.tune.search import rank_random
 
     data = tomllib.loads(SMOKE.read_text())
+    del data["validation"]["stress"]
     data["train"] |= {"duration": 0.1, "window": [0.0, 0.1]}
     data["random"] = {"samples": 5, "chunk": 4, "compose": True, "rounds": 2, "shrink": 0.5}
     data["starts"] = {"count": 4}
@@ -605,6 +602,7 @@ def test_a_result_that_is_the_base_gains_is_them_bit_for_bit(monkeypatch, tmp_pa
         f: "all" for f in ("lam", "gamma_f", "gamma_eta", "gamma_alpha", "gamma_mu")
     }
     data["heldout"] = {"seeds": 0}
+    del data["validation"]["stress"]
     cfg = parse_tune_config(data)
 
     def fallback(cfg, problem, *a, **k):
