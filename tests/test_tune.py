@@ -176,6 +176,9 @@ def _stress(**fields) -> dict:
         ({"random": {"box": [0.0, 4.0]}}, "random.box"),
         ({"heldout": {"ci": 1.5}}, "heldout.ci"),
         ({"optimizer": {"per_channel": True}}, "optimizer.per_channel"),
+        ({"loss": {"tv_per_seed": True, "tv_relative": False}}, "loss.tv_per_seed"),
+        ({"random": {"loss": {"tv_per_seed": True}}}, "random.loss.tv_per_seed"),
+        ({"random": {"loss": {"rho_x": 1.0}}}, "random.loss.rho_x"),
         ({"validation": {"window": [0.2, 0.9]}}, "validation.window"),
         ({"validation": {"duration": 1.0, "window": [0.5, 1.5]}}, "validation.window"),
         ({"optimizer": {"line_search": [0.0, 1.0, 1.0]}}, "optimizer.line_search"),
@@ -367,13 +370,15 @@ def test_example_tune_configs_parse(path):
 @pytest.fixture(scope="module")
 def smoke_ranking():
     """``(data, cfg, problem, ranking)``: ``rank_random`` on the smoke problem at 0.1 s, 5
-    samples x 2 rounds with composition (13 sets), 4 of them re-ranked on validation."""
+    samples x 2 rounds with composition (13 sets), 4 of them re-ranked on validation; the
+    search ranks by its own loss (``random.loss``: z weighted 3x)."""
     from jaxquad.tune.search import rank_random
 
     data = tomllib.loads(SMOKE.read_text())
     del data["validation"]["stress"]
     data["train"] |= {"duration": 0.1, "window": [0.0, 0.1]}
     data["random"] = {"samples": 5, "chunk": 4, "compose": True, "rounds": 2, "shrink": 0.5}
+    data["random"]["loss"] = {"q": [3.0, 1.0, 1.0, 1.0, 1.0, 1.0]}
     data["starts"] = {"count": 4}
     data["method"] = "random"
     cfg = parse_tune_config(data)
@@ -385,11 +390,14 @@ def test_random_rounds_and_composition_on_the_smoke_problem(smoke_ranking):
     """``rank_random`` with ``compose`` and 2 rounds: the rows are round 1 (base + samples),
     the composed set, round 2 (inside the shrunk box around the best of what came before),
     the composed set over all; each composed row is ``compose`` of the rows before it, and
-    every row's total is its own forward evaluation."""
+    every row's total is its own forward evaluation by ``random.loss`` (not ``[loss]``)."""
     from jaxquad.tune.loop import train_seeds
+    from jaxquad.tune.problem import search_problem
     from jaxquad.tune.search import compose
 
-    _, cfg, pb, rk = smoke_ranking
+    _, cfg, loop_pb, rk = smoke_ranking
+    pb = search_problem(cfg, loop_pb)
+    np.testing.assert_array_equal(np.asarray(pb.weights["q"]), [3.0, 1, 1, 1, 1, 1])
     n = pb.space.size
     assert rk.thetas.shape == (6 + 1 + 5 + 1, n) and rk.totals.shape == (13,)
     np.testing.assert_array_equal(rk.thetas[0], pb.space.to_log(pb.params.gains))
@@ -400,6 +408,8 @@ def test_random_rounds_and_composition_on_the_smoke_problem(smoke_ranking):
     tot = np.array([float(t["total"][0]) for t in terms])
     ch = np.array([np.asarray(t["channels"][0], np.float64) for t in terms])
     np.testing.assert_allclose(rk.totals, tot, rtol=1e-6)
+    other = objective(loop_pb, pb.params, pb.scenario, rk.thetas[:1], seeds)[1]["total"]
+    assert float(other[0]) < tot[0] / 1.01  # [loss] weighs z 1x: a different ranking loss
     np.testing.assert_allclose(rk.thetas[6], compose(rk.thetas[:6], ch[:6], pb.space.entries))
     np.testing.assert_allclose(rk.thetas[12], compose(rk.thetas[:12], ch[:12], pb.space.entries))
     centre = rk.thetas[int(np.argmin(tot[:7]))]
@@ -466,6 +476,43 @@ def test_relative_chattering_allowance_is_the_base_index_on_the_same_seeds(f64_p
     assert float(vr) > float(f(theta)[1]["total"][0]) + 1e-6
     np.testing.assert_allclose(float(vr), float(va), rtol=1e-12)
     np.testing.assert_allclose(float(dr), float(da), rtol=1e-9)
+
+
+def test_per_seed_chattering_hinge_is_the_log_ratio_above_the_base_seed_by_seed(f64_problem):
+    """``loss.tv_per_seed``: the hinge is ``rho_tv_j mean_s max(0, log(c_sj / (tv_free_j
+    c0_sj)))`` with ``c0`` the base gains' index on the same seed, written here from two
+    ``jq.evaluate`` calls; value and the derivative along the gradient's sign pattern
+    (forward mode), for the base gains (start 0: ratio 1 on every seed, so a 0.9
+    allowance binds on every seed and 1.1 on none) and lam x 30 (start 1, diverges)."""
+    # measured: start 0 value 0.6322, slope -11.71, both equal to the print precision; start 1
+    # (it diverges) 0 and 0
+    pb, theta, f, G = f64_problem
+    seeds = jnp.arange(1000, 1002)
+    ratio = jnp.asarray([0.0, 0.9, 1.1, 0.9])
+    rho = jnp.asarray([0.0, 2.0, 3.0, 4.0])
+    w = dict(pb.weights, rho_tv=rho, tv_free=ratio)
+    q = pb._replace(weights=w, tv_relative=True, tv_per_seed=True)
+    ev = lambda g: jq.evaluate(pb.controller, pb.params, pb.scenario, seeds, g,  # noqa: E731
+                               family=pb.family, cfg=pb.sim)["chattering"][:, :, 0]  # fmt: skip
+    c0 = ev(jax.tree.map(lambda a: a[None], pb.params.gains))[0]  # (S, 4)
+
+    def by_hand(t):  # u2..u4 (u1 has rho 0); a seed with index 0 (frozen at t = 0) counts 0
+        c = ev(pb.space.from_log(t, pb.params.gains))[..., 1:]  # (K, S, 3)
+        pos = c > 0
+        lr = jnp.log(jnp.where(pos, c, 1.0)) - jnp.log(ratio[1:] * c0[:, 1:])
+        return jnp.sum(rho[1:] * jnp.mean(jnp.where(pos, jnp.maximum(lr, 0.0), 0.0), 1), -1)
+
+    def chatter(t):
+        return objective(q, pb.params, pb.scenario, t, seeds)[1]["chatter"]
+
+    v = jnp.asarray(np.sign(G))
+    (hv, hd), (ov, od) = [jax.jit(lambda t, g=g: jax.jvp(g, (t,), (v,)))(theta)
+                          for g in (by_hand, chatter)]  # fmt: skip
+    want0 = float(np.log(1 / 0.9)) * (2.0 + 4.0)  # start 0: u2, u4 at 0.9, u3 free
+    np.testing.assert_allclose(float(ov[0]), want0, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(ov), np.asarray(hv), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(od), np.asarray(hd), rtol=1e-9, atol=1e-12)
+    assert abs(float(od[0])) > 1e-6  # the hinge has a slope at the base gains
 
 
 def test_hard_chattering_limit_picks_the_best_feasible_set_by_hand(smoke_ranking, monkeypatch):

@@ -118,6 +118,11 @@ class Loss(_M):
     # tv_free as a ratio to the base gains' chattering index on the same seeds and window
     # (1 = "no more chattering than Table 2"), instead of an absolute TV / s
     tv_relative: bool = False
+    # with tv_relative: the hinge seed by seed on the log ratio to the base gains' index on
+    # the same seed, rho_tv_j x mean_s max(0, log(c_sj / (tv_free_j c_base_sj))): a seed
+    # that bursts into chattering counts log(ratio), not ratio, so one seed in a minibatch
+    # does not swamp the tracking terms (rho_tv then per unit of log ratio)
+    tv_per_seed: bool = False
 
 
 class Heldout(_M):
@@ -137,6 +142,11 @@ class Random(_M):
     compose: bool = False  # add the set composed of each input channel's best (search.py)
     rounds: PosInt = 1  # rounds > 1: new samples around the best set so far, box shrunk
     shrink: Annotated[float, Field(gt=0, le=1)] = 0.5  # round k's box: box ** (shrink ** k)
+    # the loss the search ranks its sets by (every key of [loss]); None: [loss]. A search
+    # ranks hundreds of sets on one minibatch and keeps the best, so it takes the sets that
+    # trade the most chattering unless its loss is strict; the gradient loop's steps are
+    # judged again on validation, so its loss can be milder (docs/tuning.md)
+    loss: Loss | None = None
 
 
 class TuneConfig(_M):
@@ -185,6 +195,9 @@ class TuneConfig(_M):
             raise _Field("optimizer.per_channel", "needs optimizer.line_search")
         if len(set(o.line_search)) != len(o.line_search):
             raise _Field("optimizer.line_search", "repeated multiplier")
+        for sec, loss in (("loss", self.loss), ("random.loss", self.random.loss)):
+            if loss is not None and loss.tv_per_seed and not loss.tv_relative:
+                raise _Field(f"{sec}.tv_per_seed", f"needs {sec}.tv_relative = true")
         t = self.train
         if t.duration < t.dt:
             raise _Field("train.duration", f"must be at least one step (dt = {t.dt:g} s)")

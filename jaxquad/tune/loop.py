@@ -168,7 +168,7 @@ def validation_reference(cfg, problem: Problem):
         per_seed, base = jax.jit(f)(seeds, problem.params, problem.scenario)
         per_seed = np.asarray(per_seed, np.float64)
         if problem.tv_relative:
-            tv_free = tv_free * base
+            tv_free = tv_free * (jnp.asarray(per_seed) if problem.tv_per_seed else base)
         ratio = lambda r: np.broadcast_to(np.asarray(r, np.float64), (4,))  # noqa: E731
         if v.max_chattering is not None:
             mean = ratio(v.max_chattering) * np.asarray(base)

@@ -8,7 +8,9 @@ For start k, with means over the S training seeds of window w::
     chatter   = mean_s sum_j rho_c_j du_ms_j         (mean squared input increment, smooth)
               + sum_j rho_tv_j max(0, mean_s chattering_j - tv_free_j)
                                                      (the chattering index, TV / duration,
-                                                      above an allowance: a soft constraint)
+                                                      above an allowance: a soft constraint;
+                                                      loss.tv_per_seed: mean_s max(0,
+                                                      log(chattering_sj / tv_free_sj)))
     divergence= rho_d mean_s divergence_penalty      (smooth, finite; 1 per s after divergence)
     total     = the sum of the five
 
@@ -49,6 +51,18 @@ def weights(loss_cfg, dtype) -> dict:
     )
 
 
+def _hinge(c, tv_free):
+    """(G, 4) the chattering hinge before ``rho_tv``: ``max(0, mean_s c - tv_free)`` for an
+    allowance ``tv_free`` (4,) in TV / s; for a per-seed allowance (S, 4)
+    (``loss.tv_per_seed``) ``mean_s max(0, log(c_s / tv_free_s))``, the log ratio above the
+    allowance seed by seed. ``c`` (G, S, 4): each seed's chattering index."""
+    if tv_free.ndim == 1:
+        return jnp.maximum(jnp.mean(c, 1) - tv_free, 0.0)
+    tiny = jnp.asarray(1e-12, c.dtype)  # a lane frozen at t = 0 has index 0
+    log_ratio = jnp.log(jnp.maximum(c, tiny)) - jnp.log(jnp.maximum(tv_free, tiny))
+    return jnp.mean(jnp.maximum(log_ratio, 0.0), 1)
+
+
 def _weighted(metrics: dict, w: dict, window: int) -> dict:
     """The weighted pieces both splits of the loss are sums of: ``wq`` (G, S, 6) and
     ``effort``, ``du`` (G, S, 4) per seed; ``hinge`` (G, 4) and ``divergence`` (G,)."""
@@ -56,8 +70,7 @@ def _weighted(metrics: dict, w: dict, window: int) -> dict:
         wq=metrics["ms"][:, :, window] * w["q"],
         effort=metrics["effort"][:, :, window] * w["rho_u"],
         du=metrics["du_ms"][:, :, window] * w["rho_c"],
-        hinge=w["rho_tv"]
-        * jnp.maximum(jnp.mean(metrics["chattering"][:, :, window], 1) - w["tv_free"], 0.0),
+        hinge=w["rho_tv"] * _hinge(metrics["chattering"][:, :, window], w["tv_free"]),
         divergence=w["rho_d"] * jnp.mean(metrics["divergence_penalty"][:, :, window], 1),
     )
 

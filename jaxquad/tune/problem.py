@@ -13,7 +13,14 @@ import jaxquad as jq
 from jaxquad.tune.loss import channel_losses, loss_terms, weights
 from jaxquad.tune.params import GainSpace, gain_space
 
-__all__ = ["Problem", "base_chattering", "chattering_allowance", "make_problem", "objective"]
+__all__ = [
+    "Problem",
+    "base_chattering",
+    "chattering_allowance",
+    "make_problem",
+    "objective",
+    "search_problem",
+]
 
 
 class Problem(NamedTuple):
@@ -27,6 +34,7 @@ class Problem(NamedTuple):
     dtype: object
     val_sim: jq.SimConfig  # validation rollout (forward only)
     tv_relative: bool = False  # tv_free is a ratio to the base gains' chattering index
+    tv_per_seed: bool = False  # ... on each seed: the allowance is (S, 4), the hinge per seed
 
 
 def make_problem(cfg) -> Problem:
@@ -59,7 +67,18 @@ def make_problem(cfg) -> Problem:
         dtype,
         val_sim,
         cfg.loss.tv_relative,
+        cfg.loss.tv_per_seed,
     )
+
+
+def search_problem(cfg, problem: Problem) -> Problem:
+    """``problem`` with the loss of ``random.loss`` (the loss random search ranks its sets
+    by), or ``problem`` itself when that is not set."""
+    lc = cfg.random.loss
+    if lc is None:
+        return problem
+    w = weights(lc, problem.dtype)
+    return problem._replace(weights=w, tv_relative=lc.tv_relative, tv_per_seed=lc.tv_per_seed)
 
 
 def base_chattering(problem: Problem, params, scenario, seeds, sim=None, per_seed=False):
@@ -78,11 +97,14 @@ def base_chattering(problem: Problem, params, scenario, seeds, sim=None, per_see
 def chattering_allowance(problem: Problem, params, scenario, seeds, sim=None):
     """(4,) the chattering index allowed per input before ``rho_tv`` applies: ``tv_free``,
     or with ``problem.tv_relative`` ``tv_free`` x :func:`base_chattering` on ``seeds`` (one
-    forward rollout of the base gains)."""
+    forward rollout of the base gains); with ``problem.tv_per_seed`` that per seed, (S, 4)
+    (:func:`~jaxquad.tune.loss.loss_terms` then applies the hinge seed by seed)."""
     tv_free = problem.weights["tv_free"]
     if not problem.tv_relative:
         return tv_free
-    return tv_free * base_chattering(problem, params, scenario, seeds, sim)
+    return tv_free * base_chattering(
+        problem, params, scenario, seeds, sim, per_seed=problem.tv_per_seed
+    )
 
 
 def objective(

@@ -28,7 +28,7 @@ from jaxquad.tune.loop import (
     validation_terms,
 )
 from jaxquad.tune.loss import TERMS, entry_channels
-from jaxquad.tune.problem import Problem, chattering_allowance, objective
+from jaxquad.tune.problem import Problem, chattering_allowance, objective, search_problem
 
 __all__ = ["Ranking", "compose", "rank_random", "run_random"]
 
@@ -43,12 +43,13 @@ class Ranking(NamedTuple):
 def rank_random(cfg, problem: Problem, progress=None) -> Ranking:
     """Sample ``random.samples`` sets (plus the base, row 0) log-uniform in ``random.box`` x
     base, score them on ``train_seeds(cfg, 0)`` in chunks of ``random.chunk`` (one compiled
-    program). The rng is ``cfg.seed``: the same config gives the same sets. With
-    ``random.compose`` the composed set (module docstring) follows. With ``random.rounds`` =
-    R > 1, rounds k = 1..R-1 sample ``random.samples`` more sets around the best set so far
-    (multipliers in ``box ** (shrink ** k)``), each followed by a composed set over every
-    set so far."""
+    program) by the loss of ``random.loss`` (``[loss]`` if not set). The rng is
+    ``cfg.seed``: the same config gives the same sets. With ``random.compose`` the composed
+    set (module docstring) follows. With ``random.rounds`` = R > 1, rounds k = 1..R-1
+    sample ``random.samples`` more sets around the best set so far (multipliers in
+    ``box ** (shrink ** k)``), each followed by a composed set over every set so far."""
     r, space = cfg.random, problem.space
+    problem = search_problem(cfg, problem)  # random.loss, if set
     base = space.to_log(problem.params.gains)
     rng = np.random.default_rng(cfg.seed)
     lo, hi = np.log(r.box)
