@@ -20,6 +20,7 @@ __all__ = [
     "make_problem",
     "objective",
     "search_problem",
+    "with_loss",
 ]
 
 
@@ -56,29 +57,23 @@ def make_problem(cfg) -> Problem:
     val_sim = jq.SimConfig(
         dt=t.dt, duration=cfg.validation_duration, windows=(cfg.validation_window,)
     )
-    return Problem(
-        ctrl,
-        params,
-        scenario,
-        gain_space(cfg, params.gains),
-        cfg.disturbance_family(),
-        sim,
-        weights(cfg.loss, dtype),
-        dtype,
-        val_sim,
-        cfg.loss.tv_relative,
-        cfg.loss.tv_per_seed,
+    space, family = gain_space(cfg, params.gains), cfg.disturbance_family()
+    problem = Problem(ctrl, params, scenario, space, family, sim, None, dtype, val_sim)
+    return with_loss(problem, cfg.loss)
+
+
+def with_loss(problem: Problem, loss_cfg) -> Problem:
+    """``problem`` with the weights and chattering-hinge flags of a ``[loss]`` section."""
+    w = weights(loss_cfg, problem.dtype)
+    return problem._replace(
+        weights=w, tv_relative=loss_cfg.tv_relative, tv_per_seed=loss_cfg.tv_per_seed
     )
 
 
 def search_problem(cfg, problem: Problem) -> Problem:
     """``problem`` with the loss of ``random.loss`` (the loss random search ranks its sets
     by), or ``problem`` itself when that is not set."""
-    lc = cfg.random.loss
-    if lc is None:
-        return problem
-    w = weights(lc, problem.dtype)
-    return problem._replace(weights=w, tv_relative=lc.tv_relative, tv_per_seed=lc.tv_per_seed)
+    return problem if cfg.random.loss is None else with_loss(problem, cfg.random.loss)
 
 
 def base_chattering(problem: Problem, params, scenario, seeds, sim=None, per_seed=False):
