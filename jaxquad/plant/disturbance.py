@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from jaxquad.numerics import fastmath as fm
+from jaxquad.numerics.fusion import materialize
 from jaxquad.numerics.unrolled import axis_sum
 from jaxquad.plant.dynamics import PlantParams
 
@@ -32,6 +33,7 @@ __all__ = [
     "default_variation",
     "gust_signal",
     "disturbances",
+    "disturbance_rows",
     "true_params",
 ]
 
@@ -103,19 +105,28 @@ def gust_signal(dist: Disturbance, t: Array) -> Array:
 
 def disturbances(dist: Disturbance, t: Array, state: Array) -> Array:
     """d1..d6 of Section 5 at time t for state (12,); returns (6,)."""
-    D = gust_signal(dist, t)
-    s14 = dist.d14_amp * fm.sin(dist.d14_freq * t + dist.d14_phase)
-    att = dist.damping * state[1:4]
-    return jnp.stack([s14[0], D - att[0], D - att[1], s14[1] - att[2], D, D])
+    return jnp.stack(disturbance_rows(dist, t, [state[i] for i in range(1, 4)]))
+
+
+def disturbance_rows(dist: Disturbance, t: Array, att: list) -> list:
+    """:func:`disturbances` on rows: ``att`` is ``[phi, theta, psi]`` (arrays of the lane
+    shape); returns the list d1..d6. The terms that depend on t only (D(t) and the
+    sinusoids of d1, d4) are stored once and shared by the six entries
+    (:mod:`jaxquad.numerics.fusion`)."""
+    D = materialize(gust_signal(dist, t))
+    s14 = materialize(dist.d14_amp * fm.sin(dist.d14_freq * t + dist.d14_phase))
+    damping = [dist.damping[i] * att[i] for i in range(3)]
+    return [s14[0], D - damping[0], D - damping[1], s14[1] - damping[2], D, D]
 
 
 def true_params(nominal: PlantParams, var: Variation, t: Array) -> PlantParams:
-    """Plant parameters at time t: Table 1 values plus the Section 5 variations."""
+    """Plant parameters at time t: Table 1 values plus the Section 5 variations (each stored
+    once: Eq. 6 reads them in several places, :mod:`jaxquad.numerics.fusion`)."""
     s = fm.sin(var.freq * t + var.phase)
     dI = var.dI_amp * s
     return nominal._replace(
-        m=nominal.m + var.dm_amp * s,
-        Ix=nominal.Ix + dI[0],
-        Iy=nominal.Iy + dI[1],
-        Iz=nominal.Iz + dI[2],
+        m=materialize(nominal.m + var.dm_amp * s),
+        Ix=materialize(nominal.Ix + dI[0]),
+        Iy=materialize(nominal.Iy + dI[1]),
+        Iz=materialize(nominal.Iz + dI[2]),
     )

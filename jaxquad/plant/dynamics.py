@@ -26,6 +26,7 @@ from jaxquad.numerics import fastmath as fm
 __all__ = [
     "PlantParams",
     "accelerations",
+    "acceleration_rows",
     "state_derivative",
     "rotor_inputs",
     "rotor_speeds_squared",
@@ -71,9 +72,19 @@ def accelerations(p: PlantParams, state: Array, u: Array, d: Array) -> Array:
     ``p`` holds the *true* (possibly time-varying) parameters at the evaluation time; drag
     enters as ``k / m(t)``.
     """
-    _, phi, theta, psi, _, _ = (state[i] for i in range(6))
-    dz, dphi, dtheta, dpsi, dx, dy = (state[6 + i] for i in range(6))
-    u1, u2, u3, u4 = u[0], u[1], u[2], u[3]
+    rows = lambda a, n: [a[i] for i in range(n)]  # noqa: E731
+    return jnp.stack(acceleration_rows(p, rows(state, 12), rows(u, 4), rows(d, 6)))
+
+
+def acceleration_rows(p: PlantParams, x: list, u: list, d: list) -> list:
+    """Eq. 6 on rows: :func:`accelerations` with the state, inputs and disturbances given
+    as lists of their entries (each entry an array of the lane shape), returning the list of
+    the six accelerations. The closed loop's RK4 step works on rows: elementwise work on a
+    stacked (12, L) state is what XLA:CPU compiles to slow code
+    (:mod:`jaxquad.numerics.fusion`)."""
+    phi, theta, psi = x[1], x[2], x[3]
+    dz, dphi, dtheta, dpsi, dx, dy = x[6:12]
+    u1, u2, u3, u4 = u
     sc_phi, sc_theta, sc_psi = map(fm.sincos, (phi, theta, psi))
     u5, u6 = _u56(sc_phi, sc_theta, sc_psi)
     ddz = -p.g - p.kz / p.m * dz + sc_phi[1] * sc_theta[1] / p.m * u1 + d[0]
@@ -82,7 +93,7 @@ def accelerations(p: PlantParams, state: Array, u: Array, d: Array) -> Array:
     ddpsi = (p.Ix - p.Iy) / p.Iz * dtheta * dphi + u4 / p.Iz + d[3]
     ddx = u1 / p.m * u5 - p.kx / p.m * dx + d[4]
     ddy = u1 / p.m * u6 - p.ky / p.m * dy + d[5]
-    return jnp.stack([ddz, ddphi, ddtheta, ddpsi, ddx, ddy])
+    return [ddz, ddphi, ddtheta, ddpsi, ddx, ddy]
 
 
 def state_derivative(p: PlantParams, state: Array, u: Array, d: Array) -> Array:

@@ -9,18 +9,21 @@ import jax.numpy as jnp
 from jax import Array
 
 from jaxquad.plant.reference import reference_increment, reference_state
-from jaxquad.plant.scenario import Scenario, plant_rhs
+from jaxquad.plant.scenario import Scenario, plant_rhs, plant_rhs_rows
 
 __all__ = ["rk4_increment", "rk4_step", "plant_step", "plant_step_offset", "open_loop"]
 
 
-def rk4_increment(f: Callable[[Array, Array], Array], t: Array, x: Array, dt: Array) -> Array:
-    """``x(t + dt) - x(t)`` of one classical Runge-Kutta step of ``x' = f(t, x)``."""
+def rk4_increment(f: Callable, t: Array, x, dt: Array):
+    """``x(t + dt) - x(t)`` of one classical Runge-Kutta step of ``x' = f(t, x)``; ``x`` an
+    array or a pytree of arrays (the rows of the closed loop's state) with ``f`` returning
+    the same structure."""
+    tm = jax.tree.map
     k1 = f(t, x)
-    k2 = f(t + 0.5 * dt, x + 0.5 * dt * k1)
-    k3 = f(t + 0.5 * dt, x + 0.5 * dt * k2)
-    k4 = f(t + dt, x + dt * k3)
-    return (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+    k2 = f(t + 0.5 * dt, tm(lambda a, k: a + 0.5 * dt * k, x, k1))
+    k3 = f(t + 0.5 * dt, tm(lambda a, k: a + 0.5 * dt * k, x, k2))
+    k4 = f(t + dt, tm(lambda a, k: a + dt * k, x, k3))
+    return tm(lambda a, b, c, d: (dt / 6) * (a + 2 * b + 2 * c + d), k1, k2, k3, k4)
 
 
 def rk4_step(f: Callable[[Array, Array], Array], t: Array, x: Array, dt: Array) -> Array:
@@ -40,10 +43,15 @@ def plant_step_offset(sc: Scenario, t: Array, offset: Array, u: Array, dt: Array
     positions z, x, y, so their rounding in X does not matter), but the new offset is
     ``offset + (dX - dX_ref)``, with the reference increment in closed form: the offset of a
     float32 run keeps ulps of millimetres, not of the metres travelled (:mod:`jaxquad.sim`).
+    The step works on the rows of the state (:func:`~jaxquad.plant.scenario.plant_rhs_rows`)
+    and stacks the new offset once (:mod:`jaxquad.numerics.fusion`).
     """
-    X = reference_state(sc.reference, t) + offset
-    inc = rk4_increment(lambda tt, x: plant_rhs(sc, tt, x, u), t, X, dt)
-    return offset + (inc - reference_increment(sc.reference, t, dt))
+    ref, ref_inc = reference_state(sc.reference, t), reference_increment(sc.reference, t, dt)
+    off = [offset[i] for i in range(12)]
+    X = [ref[i] + off[i] for i in range(12)]
+    uu = [u[i] for i in range(4)]
+    inc = rk4_increment(lambda tt, x: plant_rhs_rows(sc, tt, x, uu), t, X, dt)
+    return jnp.stack([off[i] + (inc[i] - ref_inc[i]) for i in range(12)])
 
 
 def open_loop(sc: Scenario, inputs: Array, dt: float, t0: float = 0.0) -> Array:

@@ -8,18 +8,19 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from jaxquad.numerics.fusion import materialize
 from jaxquad.plant.disturbance import (
     Disturbance,
     Variation,
     default_disturbance,
     default_variation,
-    disturbances,
+    disturbance_rows,
     true_params,
 )
-from jaxquad.plant.dynamics import PlantParams, state_derivative
+from jaxquad.plant.dynamics import PlantParams, acceleration_rows
 from jaxquad.plant.reference import HelixReference, default_reference, initial_state
 
-__all__ = ["Scenario", "paper_scenario", "plant_rhs", "cast"]
+__all__ = ["Scenario", "paper_scenario", "plant_rhs", "plant_rhs_rows", "cast"]
 
 
 class Scenario(NamedTuple):
@@ -59,5 +60,14 @@ def paper_scenario(dtype=jnp.float32) -> Scenario:
 
 def plant_rhs(sc: Scenario, t: Array, state: Array, u: Array) -> Array:
     """True closed-form dynamics at time t (Eq. 6 with p(t) and d(t, state)); (12,)."""
+    return jnp.stack(plant_rhs_rows(sc, t, [state[i] for i in range(12)], [u[i] for i in range(4)]))
+
+
+def plant_rhs_rows(sc: Scenario, t: Array, x: list, u: list) -> list:
+    """:func:`plant_rhs` on rows (lists of the 12 state and 4 input entries, each of the lane
+    shape): ``[X', X'']`` as a list. The accelerations are stored once each, so that an RK4
+    stage is computed once however many later expressions read it
+    (:mod:`jaxquad.numerics.fusion`)."""
     p = true_params(sc.plant, sc.variation, t)
-    return state_derivative(p, state, u, disturbances(sc.disturbance, t, state))
+    d = disturbance_rows(sc.disturbance, t, x[1:4])
+    return list(x[6:12]) + [materialize(a) for a in acceleration_rows(p, x, u, d)]

@@ -41,6 +41,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from jaxquad.control.core import Controller
+from jaxquad.numerics.fusion import materialize
 from jaxquad.numerics.unrolled import axis_all
 from jaxquad.plant.integrate import plant_step_offset
 from jaxquad.plant.reference import reference_state
@@ -202,7 +203,9 @@ def _parts(controller: Controller, params, sc: Scenario, cfg: SimConfig):
     ctrl0 = controller.init(params, sc.x0)
 
     def step(carry: Carry, k):
-        t = k.astype(dtype) * dt
+        # stored once: computed inside each fusion, the scan index is a load LLVM cannot
+        # hoist, which keeps those loops scalar (:mod:`jaxquad.numerics.fusion`)
+        t = materialize(k.astype(dtype) * dt)
         # a frozen (diverged) lane steps from its initial state instead of the state that
         # diverged, so the discarded step is finite and its gradient 0, not 0 * inf = NaN
         alive = carry.alive
