@@ -58,6 +58,7 @@ from jax import Array
 
 from jaxquad.fuzzy import cross_check
 from jaxquad.fuzzy.scaling import power_of_two_scale as _scale
+from jaxquad.numerics.fusion import materialize
 from jaxquad.numerics.unrolled import unroll
 
 __all__ = ["type_reduce", "type_reduce_basis", "weighted_average_basis", "METHODS"]
@@ -112,6 +113,7 @@ def _exact_rules(theta: list[Array], w_a: list[Array], w_b: list[Array], maximiz
         else:
             take = score < best
             best, thr = jnp.where(take, score, best), jnp.where(take, cut, thr)
+    thr = materialize(thr)  # the selection chain once, not once per rule that reads it
     return _divide_rules([jnp.where(theta[i] <= thr, w_a[i], w_b[i]) for i in range(m)])
 
 
