@@ -34,6 +34,7 @@ __all__ = [
     "gust_signal",
     "disturbances",
     "disturbance_rows",
+    "time_terms",
     "true_params",
 ]
 
@@ -108,15 +109,20 @@ def disturbances(dist: Disturbance, t: Array, state: Array) -> Array:
     return jnp.stack(disturbance_rows(dist, t, [state[i] for i in range(1, 4)]))
 
 
-def disturbance_rows(dist: Disturbance, t: Array, att: list) -> list:
+def disturbance_rows(dist: Disturbance, t: Array, att: list, terms=None) -> list:
     """:func:`disturbances` on rows: ``att`` is ``[phi, theta, psi]`` (arrays of the lane
-    shape); returns the list d1..d6. The terms that depend on t only (D(t) and the
-    sinusoids of d1, d4) are stored once and shared by the six entries
-    (:mod:`jaxquad.numerics.fusion`)."""
-    D = materialize(gust_signal(dist, t))
-    s14 = materialize(dist.d14_amp * fm.sin(dist.d14_freq * t + dist.d14_phase))
+    shape); returns the list d1..d6. ``terms``: :func:`time_terms` of ``t`` if already
+    computed (the RK4 midpoint stages share them)."""
+    D, s14 = time_terms(dist, t) if terms is None else terms
     damping = [dist.damping[i] * att[i] for i in range(3)]
     return [s14[0], D - damping[0], D - damping[1], s14[1] - damping[2], D, D]
+
+
+def time_terms(dist: Disturbance, t: Array) -> tuple[Array, Array]:
+    """The parts of d1..d6 that depend on t only: ``D(t)`` and the sinusoids of d1, d4 (2,),
+    each stored once for the six entries (:mod:`jaxquad.numerics.fusion`)."""
+    D = materialize(gust_signal(dist, t))
+    return D, materialize(dist.d14_amp * fm.sin(dist.d14_freq * t + dist.d14_phase))
 
 
 def true_params(nominal: PlantParams, var: Variation, t: Array) -> PlantParams:

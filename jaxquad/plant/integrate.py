@@ -9,7 +9,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from jaxquad.plant.reference import reference_increment, reference_state
-from jaxquad.plant.scenario import Scenario, plant_rhs, plant_rhs_rows
+from jaxquad.plant.scenario import Scenario, plant_rhs, plant_rhs_rows, time_terms
 
 __all__ = ["rk4_increment", "rk4_step", "plant_step", "plant_step_offset", "open_loop"]
 
@@ -19,9 +19,10 @@ def rk4_increment(f: Callable, t: Array, x, dt: Array):
     array or a pytree of arrays (the rows of the closed loop's state) with ``f`` returning
     the same structure."""
     tm = jax.tree.map
+    half = t + 0.5 * dt  # one value for both midpoint stages: their time terms are shared
     k1 = f(t, x)
-    k2 = f(t + 0.5 * dt, tm(lambda a, k: a + 0.5 * dt * k, x, k1))
-    k3 = f(t + 0.5 * dt, tm(lambda a, k: a + 0.5 * dt * k, x, k2))
+    k2 = f(half, tm(lambda a, k: a + 0.5 * dt * k, x, k1))
+    k3 = f(half, tm(lambda a, k: a + 0.5 * dt * k, x, k2))
     k4 = f(t + dt, tm(lambda a, k: a + dt * k, x, k3))
     return tm(lambda a, b, c, d: (dt / 6) * (a + 2 * b + 2 * c + d), k1, k2, k3, k4)
 
@@ -50,7 +51,14 @@ def plant_step_offset(sc: Scenario, t: Array, offset: Array, u: Array, dt: Array
     off = [offset[i] for i in range(12)]
     X = [ref[i] + off[i] for i in range(12)]
     uu = [u[i] for i in range(4)]
-    inc = rk4_increment(lambda tt, x: plant_rhs_rows(sc, tt, x, uu), t, X, dt)
+    terms = {}  # the time terms of each stage time, once (the midpoint stages share one)
+
+    def f(tt, x):
+        if id(tt) not in terms:
+            terms[id(tt)] = time_terms(sc, tt)
+        return plant_rhs_rows(sc, tt, x, uu, terms[id(tt)])
+
+    inc = rk4_increment(f, t, X, dt)
     return jnp.stack([off[i] + (inc[i] - ref_inc[i]) for i in range(12)])
 
 

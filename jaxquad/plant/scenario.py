@@ -17,10 +17,11 @@ from jaxquad.plant.disturbance import (
     disturbance_rows,
     true_params,
 )
+from jaxquad.plant.disturbance import time_terms as disturbance_time_terms
 from jaxquad.plant.dynamics import PlantParams, acceleration_rows
 from jaxquad.plant.reference import HelixReference, default_reference, initial_state
 
-__all__ = ["Scenario", "paper_scenario", "plant_rhs", "plant_rhs_rows", "cast"]
+__all__ = ["Scenario", "paper_scenario", "plant_rhs", "plant_rhs_rows", "time_terms", "cast"]
 
 
 class Scenario(NamedTuple):
@@ -63,11 +64,18 @@ def plant_rhs(sc: Scenario, t: Array, state: Array, u: Array) -> Array:
     return jnp.stack(plant_rhs_rows(sc, t, [state[i] for i in range(12)], [u[i] for i in range(4)]))
 
 
-def plant_rhs_rows(sc: Scenario, t: Array, x: list, u: list) -> list:
+def plant_rhs_rows(sc: Scenario, t: Array, x: list, u: list, terms=None) -> list:
     """:func:`plant_rhs` on rows (lists of the 12 state and 4 input entries, each of the lane
     shape): ``[X', X'']`` as a list. The accelerations are stored once each, so that an RK4
     stage is computed once however many later expressions read it
-    (:mod:`jaxquad.numerics.fusion`)."""
-    p = true_params(sc.plant, sc.variation, t)
-    d = disturbance_rows(sc.disturbance, t, x[1:4])
+    (:mod:`jaxquad.numerics.fusion`). ``terms``: :func:`time_terms` of ``t`` if already
+    computed."""
+    p, d_terms = time_terms(sc, t) if terms is None else terms
+    d = disturbance_rows(sc.disturbance, t, x[1:4], d_terms)
     return list(x[6:12]) + [materialize(a) for a in acceleration_rows(p, x, u, d)]
+
+
+def time_terms(sc: Scenario, t: Array):
+    """What Eq. 6 needs of t alone: the true parameters p(t) and the disturbances' time terms
+    (:func:`~jaxquad.plant.disturbance.time_terms`)."""
+    return true_params(sc.plant, sc.variation, t), disturbance_time_terms(sc.disturbance, t)
