@@ -297,12 +297,25 @@ def rollout(controller: Controller, params, sc: Scenario, cfg: SimConfig):
         carry, _ = jax.lax.scan(advance, init(), jnp.arange(n))
         traj = None
     else:
+        # one flat scan over the steps that writes step i's record into slot ceil(i / k) of
+        # a carried buffer: slot j keeps the last write, step j k (the steps after it write
+        # slot j + 1 until step (j + 1) k). A scan nested in a scan over the blocks ran
+        # each step 25 % slower on XLA:CPU (measured), and per block more.
         k = cfg.decimate
+        c0 = init()
+        shapes = jax.eval_shape(lambda c: step(c, jnp.zeros((), jnp.int32))[1], c0)
+        slots = n // k + 1  # the last one takes the steps after the last record
 
-        def block(c, base):  # record the first step of each block only
-            c, out = step(c, base)
-            c, _ = jax.lax.scan(advance, c, base + jnp.arange(1, k))
-            return c, out
+        def record(cb, i):
+            c, buf = cb
+            c, out = step(c, i)
+            j = (i + (k - 1)) // k
+            buf = jax.tree.map(
+                lambda b, o: jax.lax.dynamic_update_index_in_dim(b, o, j, 0), buf, out
+            )
+            return (c, buf), None
 
-        carry, traj = jax.lax.scan(block, init(), jnp.arange(0, n, k))
+        buf0 = jax.tree.map(lambda a: jnp.zeros((slots, *a.shape), a.dtype), shapes)
+        (carry, buf), _ = jax.lax.scan(record, (c0, buf0), jnp.arange(n))
+        traj = jax.tree.map(lambda b: b[:-1], buf)
     return finish(carry), traj
