@@ -258,3 +258,22 @@ def test_measurement_noise_metrics_use_the_true_error():
     quiet = cfg._replace(noise=False)
     m0, _ = jax.jit(lambda p, s: rollout(ptcm(), p, s, quiet))(p, sc)
     assert not np.allclose(m0["rmse"], m["rmse"])  # the noise did reach the controller
+
+
+def test_decimated_record_is_every_kth_step_and_metrics_do_not_depend_on_it():
+    """The decimated rollout (one flat scan writing slot ceil(i / k) of a carried buffer)
+    records exactly steps 0, k, 2k, ... of the every-step record, and its metrics are those
+    of the metrics-only rollout, bit for bit."""
+    dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+    p, sc = params_for("ptcm", dtype), paper_scenario(dtype)
+    out = {}
+    for k in (0, 1, 7):
+        cfg = SimConfig(duration=0.35, windows=((0.0, 0.35), (0.1, 0.35)), decimate=k)
+        out[k] = jax.jit(lambda p, s, cfg=cfg: rollout(ptcm(), p, s, cfg))(p, sc)
+    (m0, _), (m1, every), (m7, dec) = out[0], out[1], out[7]
+    assert dec.t.shape == (50,)
+    for name in every._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(every, name))[::7], getattr(dec, name))
+    for m in (m1, m7):
+        for name in m0._fields:
+            np.testing.assert_array_equal(getattr(m, name), getattr(m0, name))

@@ -5,7 +5,7 @@ producer with several consumers is copied into each of them. In the closed-loop 
 turns shared intermediates (the sines and cosines of the attitude, the time-varying plant
 parameters, the disturbances, a Runge-Kutta stage) into work done once per consumer, and
 their consumers into long loops that LLVM leaves scalar (measured: Eq. 6's RK4 step took
-1190 ns per env-step as generated from the stacked form, 146 ns with its stage derivatives
+1190 ns per env-step as generated from the stacked form, 157 ns with its stage derivatives
 and time terms stored). XLA never copies a division into its consumers, so
 :func:`materialize` divides by an exact runtime one: the value is computed once, written
 to memory and read by every consumer; ``x / 1`` is ``x`` bit for bit (infinities and NaN
