@@ -23,7 +23,7 @@ from jax import Array
 
 from jaxquad.numerics import fastmath as fm
 from jaxquad.numerics.fusion import materialize
-from jaxquad.numerics.unrolled import axis_sum
+from jaxquad.numerics.unrolled import axis_sum, unroll
 from jaxquad.plant.dynamics import PlantParams
 
 __all__ = [
@@ -106,7 +106,7 @@ def gust_signal(dist: Disturbance, t: Array) -> Array:
 
 def disturbances(dist: Disturbance, t: Array, state: Array) -> Array:
     """d1..d6 of Section 5 at time t for state (12,); returns (6,)."""
-    return jnp.stack(disturbance_rows(dist, t, [state[i] for i in range(1, 4)]))
+    return jnp.stack(disturbance_rows(dist, t, unroll(state[1:4], 0)))
 
 
 def disturbance_rows(dist: Disturbance, t: Array, att: list, terms=None) -> list:

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from jaxquad.numerics import fastmath as fm
+from jaxquad.numerics.unrolled import unroll
 
 __all__ = [
     "PlantParams",
@@ -72,8 +73,7 @@ def accelerations(p: PlantParams, state: Array, u: Array, d: Array) -> Array:
     ``p`` holds the *true* (possibly time-varying) parameters at the evaluation time; drag
     enters as ``k / m(t)``.
     """
-    rows = lambda a, n: [a[i] for i in range(n)]  # noqa: E731
-    return jnp.stack(acceleration_rows(p, rows(state, 12), rows(u, 4), rows(d, 6)))
+    return jnp.stack(acceleration_rows(p, unroll(state, 0), unroll(u, 0), unroll(d, 0)))
 
 
 def acceleration_rows(p: PlantParams, x: list, u: list, d: list) -> list:

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from jaxquad.numerics.unrolled import unroll
 from jaxquad.plant.reference import reference_increment, reference_state
 from jaxquad.plant.scenario import Scenario, plant_rhs, plant_rhs_rows, time_terms
 
@@ -48,9 +49,9 @@ def plant_step_offset(sc: Scenario, t: Array, offset: Array, u: Array, dt: Array
     and stacks the new offset once (:mod:`jaxquad.numerics.fusion`).
     """
     ref, ref_inc = reference_state(sc.reference, t), reference_increment(sc.reference, t, dt)
-    off = [offset[i] for i in range(12)]
+    off = unroll(offset, 0)
     X = [ref[i] + off[i] for i in range(12)]
-    uu = [u[i] for i in range(4)]
+    uu = unroll(u, 0)
     terms = {}  # the time terms of each stage time, once (the midpoint stages share one)
 
     def f(tt, x):

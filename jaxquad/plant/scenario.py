@@ -9,6 +9,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from jaxquad.numerics.fusion import materialize
+from jaxquad.numerics.unrolled import unroll
 from jaxquad.plant.disturbance import (
     Disturbance,
     Variation,
@@ -61,7 +62,7 @@ def paper_scenario(dtype=jnp.float32) -> Scenario:
 
 def plant_rhs(sc: Scenario, t: Array, state: Array, u: Array) -> Array:
     """True closed-form dynamics at time t (Eq. 6 with p(t) and d(t, state)); (12,)."""
-    return jnp.stack(plant_rhs_rows(sc, t, [state[i] for i in range(12)], [u[i] for i in range(4)]))
+    return jnp.stack(plant_rhs_rows(sc, t, unroll(state, 0), unroll(u, 0)))
 
 
 def plant_rhs_rows(sc: Scenario, t: Array, x: list, u: list, terms=None) -> list:
