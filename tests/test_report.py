@@ -345,3 +345,36 @@ def test_kill_9_then_resume_is_bit_identical(ptcm8, tmp_path):
     assert pngs == sorted(f.name for f in killed.glob("*.png")) and len(pngs) == 4
     for name in pngs:
         assert (killed / name).read_bytes() == (ptcm8 / name).read_bytes(), name
+
+
+def test_compile_cache_location_follows_the_environment(monkeypatch, tmp_path):
+    from jaxquad.cli.main import compile_cache_dir
+
+    for var in ("JAX_COMPILATION_CACHE_DIR", "JAXQUAD_CACHE_DIR", "XDG_CACHE_HOME"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert compile_cache_dir() == tmp_path / ".cache" / "jaxquad" / "xla"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert compile_cache_dir() == tmp_path / "xdg" / "jaxquad" / "xla"
+    monkeypatch.setenv("JAXQUAD_CACHE_DIR", str(tmp_path / "own"))
+    assert compile_cache_dir() == tmp_path / "own"
+    monkeypatch.setenv("JAXQUAD_CACHE_DIR", "off")
+    assert compile_cache_dir() is None
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "jax"))
+    assert compile_cache_dir() == tmp_path / "jax"  # the user's JAX setting wins
+
+
+def test_a_second_run_loads_its_programs_from_the_cli_cache(tmp_path):
+    """With no cache of the user's, the CLI keeps its programs in ``JAXQUAD_CACHE_DIR``: the
+    second run of a report compiles nothing new and gives the same report bit for bit."""
+    cfg = tmp_path / "cmtc.toml"
+    cfg.write_text(TINY.replace('["ptcm", "cmtc"]', '["cmtc"]'))
+    cache = tmp_path / "cache"
+    env = _env(JAXQUAD_CACHE_DIR=str(cache))
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)  # the suite's (conftest.py)
+    _ok(_report("--config", cfg, "--out", tmp_path / "a", env=env))
+    entries = sorted(f.name for f in cache.glob("*-cache"))
+    assert len(entries) >= 2  # the Monte Carlo and the worst-seed re-run at least
+    _ok(_report("--config", cfg, "--out", tmp_path / "b", env=env))
+    assert sorted(f.name for f in cache.glob("*-cache")) == entries
+    assert _stable(tmp_path / "a") == _stable(tmp_path / "b")

@@ -145,12 +145,55 @@ def _default_xla_flags() -> None:
         os.environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
 
 
+#: where the CLI keeps compiled programs between runs, unless ``JAX_COMPILATION_CACHE_DIR``
+#: is set: ``$JAXQUAD_CACHE_DIR`` (``off`` disables it), else ``$XDG_CACHE_HOME/jaxquad/xla``
+#: or ``~/.cache/jaxquad/xla``; at most :data:`CACHE_MAX_BYTES` (least recently used go)
+CACHE_MAX_BYTES = 2 * 1024**3
+
+
+def compile_cache_dir() -> Path | None:
+    """The persistent compilation cache the CLI uses, or None (off)."""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
+    own = os.environ.get("JAXQUAD_CACHE_DIR", "")
+    if own.lower() == "off":
+        return None
+    if own:
+        return Path(own)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "jaxquad" / "xla"
+
+
+def _compile_cache() -> None:
+    """Turn on JAX's persistent compilation cache (a second ``jaxquad report`` or ``sweep``
+    of the same configuration loads its programs instead of compiling them: README,
+    "Performance"). Set in the environment, so worker processes inherit it, and in
+    ``jax.config`` if JAX is already imported. ``bench`` measures compilation and
+    leaves it off."""
+    path = compile_cache_dir()
+    if path is None or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return  # off, or the user's own cache (JAX read it at import)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(path)
+    os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(CACHE_MAX_BYTES))
+    if "jax" in sys.modules:  # it read its configuration at import: tell it now
+        import jax
+        from jax.experimental.compilation_cache import compilation_cache as cc
+
+        jax.config.update(
+            "jax_compilation_cache_max_size", int(os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"])
+        )
+        cc.set_cache_dir(str(path))
+        cc.reset_cache()  # forget a "no cache" decided by anything compiled at import
+
+
 def main(argv=None) -> int:
     _default_xla_flags()
     from jaxquad.config import ConfigError
 
     try:
         args = build_parser().parse_args(argv)
+        if args.command != "bench":
+            _compile_cache()
         return args.func(args)
     except (UsageError, ConfigError) as err:
         print(f"jaxquad: error: {err}", file=sys.stderr)

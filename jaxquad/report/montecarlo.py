@@ -41,7 +41,10 @@ from jaxquad.plant.family import sample_scenario
 from jaxquad.sim.batched import evaluate_pairs
 from jaxquad.sweep.run import chunk_path, read_chunk
 
-__all__ = ["Plan", "plan", "run_chunks", "collect", "worst_runs", "position_rms"]
+__all__ = [
+    "Plan", "plan", "run_chunks", "collect", "worst_program", "worst_runs", "worst_seeds",
+    "position_rms",
+]  # fmt: skip
 
 
 class Plan(NamedTuple):
@@ -182,13 +185,13 @@ def worst_seeds(res: dict, k: int) -> list[int]:
     return [int(res["seeds"][i]) for i in order[:k]]
 
 
-def worst_runs(cfg, base_cfg, name: str, seeds: list[int]) -> dict:
-    """Re-simulate ``seeds`` of controller ``name`` (one batch) at ``report.worst_hz``:
-    ``t`` (T,), ``X`` (k, T, 12), ``u`` (k, T, 4), ``e`` (k, T, 6),
-    the disturbance realisation ``d`` (k, T, 6) (d1..d6 of Section 5 along the trajectory)
-    and the true mass ``m`` (k, T), and the re-run metrics."""
-    if not seeds:
-        return {}
+def worst_program(cfg, base_cfg, name: str, k: int):
+    """The compiled re-simulation of ``k`` seeds of controller ``name`` (see
+    :func:`worst_runs`): ``fn(seeds (k,) int32, params, scenario) -> (metrics, traj, d, m)``.
+
+    It depends on the seeds only through their count, so :func:`jaxquad.report.study.run`
+    compiles it while the Monte Carlo's own programs compile, before the worst seeds are
+    known (measured: 19 s of a PTCM report's critical path, tracing and XLA compile)."""
     family = cfg.disturbance_family()
     sim = cfg.sim_config()._replace(decimate=cfg.decimation(cfg.report.worst_hz))
     ctrl, params, scenario = jq.make(name, config=base_cfg)
@@ -205,8 +208,22 @@ def worst_runs(cfg, base_cfg, name: str, seeds: list[int]) -> dict:
         d, mass = jax.vmap(realisation, (0, None, 0, None))(seeds, traj["t"], traj["X"], base)
         return m, traj, d, mass
 
+    return jax.jit(fn).lower(np.zeros(k, np.int32), params, scenario).compile()
+
+
+def worst_runs(cfg, base_cfg, name: str, seeds: list[int], program=None) -> dict:
+    """Re-simulate ``seeds`` of controller ``name`` (one batch) at ``report.worst_hz``:
+    ``t`` (T,), ``X`` (k, T, 12), ``u`` (k, T, 4), ``e`` (k, T, 6),
+    the disturbance realisation ``d`` (k, T, 6) (d1..d6 of Section 5 along the trajectory)
+    and the true mass ``m`` (k, T), and the re-run metrics. ``program``: the
+    :func:`worst_program` of ``len(seeds)`` seeds, if already compiled."""
+    if not seeds:
+        return {}
+    if program is None:
+        program = worst_program(cfg, base_cfg, name, len(seeds))
+    _, params, scenario = jq.make(name, config=base_cfg)
     s = np.asarray(seeds, np.int32)
-    m, traj, d, mass = jax.tree.map(np.asarray, jax.jit(fn)(s, params, scenario))
+    m, traj, d, mass = jax.tree.map(np.asarray, program(s, params, scenario))
     t = traj["t"]
     return dict(
         seeds=list(seeds),

@@ -13,6 +13,7 @@ from __future__ import annotations
 import datetime
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -96,13 +97,26 @@ def run(
 ) -> tuple[list[str], dict]:
     """Run the missing chunks and write every output; returns the files and the timings."""
     t0 = time.perf_counter()
-    stats = montecarlo.run_chunks(cfg, base_cfg, out, fingerprint, progress)
-    results = montecarlo.collect(cfg, out)
-    t1 = time.perf_counter()
-    worst = {
-        n: montecarlo.worst_runs(cfg, base_cfg, n, montecarlo.worst_seeds(r, cfg.report.worst))
-        for n, r in results.items()
-    }
+    k = min(cfg.report.worst, cfg.seeds.count)
+    # the worst seeds' programs compile in the background, beside the Monte Carlo's (XLA
+    # releases the GIL): they need only the number of seeds
+    pool = ThreadPoolExecutor(1)
+    try:
+        programs = {
+            n: pool.submit(montecarlo.worst_program, cfg, base_cfg, n, k)
+            for n in (cfg.controllers if k else ())
+        }
+        stats = montecarlo.run_chunks(cfg, base_cfg, out, fingerprint, progress)
+        results = montecarlo.collect(cfg, out)
+        t1 = time.perf_counter()
+        worst = {
+            n: montecarlo.worst_runs(
+                cfg, base_cfg, n, montecarlo.worst_seeds(r, k), programs[n].result() if k else None
+            )
+            for n, r in results.items()
+        }
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
     t2 = time.perf_counter()
     params = {n: jq.make(n, config=base_cfg)[1] for n in results}
     env = environment()
