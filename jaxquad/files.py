@@ -31,6 +31,18 @@ def atomic_write(path: Path | str, data: str | bytes) -> None:
         raise
 
 
+def png_bytes(fig, dpi: int = 110) -> bytes:
+    """A matplotlib figure as PNG bytes (what the tuner, sweeps and reports write)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
+
+
+def atomic_savefig(path: Path | str, fig, dpi: int = 110) -> None:
+    """``fig`` as a PNG at ``path``, atomically."""
+    atomic_write(path, png_bytes(fig, dpi))
+
+
 def atomic_savez(path: Path | str, **arrays) -> None:
     """``np.savez`` of ``arrays`` to ``path``, atomically."""
     buf = io.BytesIO()

@@ -11,15 +11,13 @@ backend selected), rendered to PNG bytes by :func:`png`.
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
 from jaxquad.batch.results import column_name
 
-__all__ = ["COLORS", "ECDF_METRICS", "png", "ecdf_figure", "envelope_figure", "worst_figure"]
+__all__ = ["COLORS", "ECDF_METRICS", "ecdf_figure", "envelope_figure", "worst_figure"]
 
 COLORS = {"ptcm": "tab:blue", "cmtc": "tab:red"}
 #: (metric, label, unit) panels of the ECDF figure
@@ -36,12 +34,6 @@ ECDF_METRICS = (
 )
 _POS = ((4, "x", "m"), (5, "y", "m"), (0, "z", "m"))
 _ATT = ((1, r"\phi", "rad"), (2, r"\theta", "rad"), (3, r"\psi", "rad"))
-
-
-def png(fig: Figure, dpi: int = 100) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    return buf.getvalue()
 
 
 def ecdf_figure(columns: dict[str, dict[str, np.ndarray]], window) -> Figure:

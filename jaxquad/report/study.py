@@ -20,7 +20,7 @@ import numpy as np
 
 import jaxquad as jq
 from jaxquad.batch.results import window_label
-from jaxquad.files import atomic_write, json_safe
+from jaxquad.files import atomic_write, json_safe, png_bytes
 from jaxquad.report import build, figures_mc, html, montecarlo
 from jaxquad.sweep.outputs import environment
 
@@ -57,7 +57,7 @@ def figures(cfg, results: dict, worst: dict) -> dict[str, tuple[bytes, str]]:
         lab = window_label(win)
         fig = figures_mc.ecdf_figure(healthy, win)
         out[f"ecdf_{lab}"] = (
-            figures_mc.png(fig),
+            png_bytes(fig, dpi=100),
             f"Empirical CDFs of the key metrics over [{lab.replace('-', ', ')}] s, healthy "
             "seeds; log x-axis where the values span more than a decade.",
         )
@@ -66,7 +66,7 @@ def figures(cfg, results: dict, worst: dict) -> dict[str, tuple[bytes, str]]:
     for kind in ("position", "attitude"):
         fig = figures_mc.envelope_figure(env, kind)
         out[f"envelope_{kind}"] = (
-            figures_mc.png(fig),
+            png_bytes(fig, dpi=100),
             f"{kind.capitalize()} errors e = X_d - X over time: median and 5-95 % band over every "
             f"healthy seed, traces recorded in the Monte Carlo itself at {hz:g} Hz.",
         )
@@ -75,7 +75,7 @@ def figures(cfg, results: dict, worst: dict) -> dict[str, tuple[bytes, str]]:
             rms = [w["rmse_pos"] for w in build.worst_list(results[name], cfg.report.worst)]
             fig = figures_mc.worst_figure(name, runs, rms, window_label(sim.windows[-1]))
             out[f"worst_{name}"] = (
-                figures_mc.png(fig),
+                png_bytes(fig, dpi=100),
                 f"{name.upper()}: the {len(runs['seeds'])} worst seeds (diverged first, then by "
                 f"position RMS over the last window), re-simulated at {cfg.report.worst_hz:g} Hz: "
                 "position errors and the disturbance realisation d1..d6 along the trajectory.",

@@ -5,22 +5,14 @@ rate is drawn with its Wilson 95 % interval (1-D) or marked on the cells (2-D)."
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
 from jaxquad.batch.results import window_label
+from jaxquad.files import atomic_savefig
 
 __all__ = ["figure", "figures"]
-
-
-def _png(fig, path: Path) -> None:
-    from jaxquad.files import atomic_write
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write(path, buf.getvalue())
 
 
 def _metric(cfg, summary):
@@ -72,7 +64,7 @@ def figure(cfg, space, summary):
 def figures(out: Path, cfg, space, summary) -> list[str]:
     """Write the figure that fits the sweep's space (:func:`figure`); returns its file name."""
     name, fig = figure(cfg, space, summary)
-    _png(fig, out / name)
+    atomic_savefig(out / name, fig)
     return [name]
 
 

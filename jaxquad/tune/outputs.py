@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxquad.files import atomic_write, write_json
+from jaxquad.files import atomic_savefig, atomic_write, write_json
 from jaxquad.tune.loss import TERMS
 
 __all__ = ["atomic_write", "gains_toml", "write_csv", "write_json", "loss_figure", "heldout_figure"]
@@ -38,14 +38,6 @@ def write_csv(path: Path, columns, rows) -> None:
     atomic_write(path, "\n".join(body) + "\n")
 
 
-def _png(fig, path: Path) -> None:
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write(path, buf.getvalue())
-
-
 def loss_figure(path: Path, columns, rows, gain_names, base=None) -> None:
     """Loss terms and gains (relative to ``base``, default iteration 0) per iteration, of the
     start best on the latest validation (dotted lines: that start changes)."""
@@ -72,7 +64,7 @@ def loss_figure(path: Path, columns, rows, gain_names, base=None) -> None:
     ax2.set(xlabel="iteration", ylabel=f"gain / {ref}", title="gains of the best start")
     if len(gain_names) <= 18:
         ax2.legend(fontsize=6, ncol=2)
-    _png(fig, path)
+    atomic_savefig(path, fig)
 
 
 def heldout_figure(path: Path, m: dict, summary: dict, names=("tuned", "table2")) -> None:
@@ -97,4 +89,4 @@ def heldout_figure(path: Path, m: dict, summary: dict, names=("tuned", "table2")
     ax2.set_xticks(x, [f"u{i + 1}" for i in range(4)])
     ax2.set(yscale="log", ylabel="chattering index (TV / s)", title="mean chattering per input")
     ax2.legend()
-    _png(fig, path)
+    atomic_savefig(path, fig)
