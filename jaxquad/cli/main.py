@@ -167,7 +167,7 @@ def compile_cache_dir() -> Path | None:
 def _compile_cache() -> None:
     """Turn on JAX's persistent compilation cache (a second ``jaxquad report`` or ``sweep``
     of the same configuration loads its programs instead of compiling them: README,
-    "Performance"). Set in the environment, so worker processes inherit it, and in
+    "Command line"). Set in the environment, so worker processes inherit it, and in
     ``jax.config`` if JAX is already imported. ``bench`` measures compilation and
     leaves it off."""
     path = compile_cache_dir()

@@ -1,5 +1,5 @@
 """Figures of ``jaxquad report`` as :class:`matplotlib.figure.Figure` objects (no pyplot, no
-backend selected), rendered to PNG bytes by :func:`png`.
+backend selected), rendered to PNG bytes by :func:`jaxquad.files.png_bytes`.
 
 * :func:`ecdf_figure` -- empirical CDFs over the healthy seeds of the key metrics of one
   window, every controller overlaid;
