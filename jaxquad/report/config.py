@@ -61,7 +61,9 @@ class ReportConfig(_M):
     gains: str | None = None
     base: dict = {}
     seeds: PosInt | Seeds = 4096
-    chunk: PosInt = 1024  # seeds per chunk (one chunk file, the unit of --resume)
+    # seeds per chunk (one chunk file, the unit of --resume, and the lanes of one rollout):
+    # 256 measured best for 80-s reports on 2 host devices (docs/reports.md, "Measured")
+    chunk: PosInt = 256
     sim: Sim = Sim()
     family: dict[str, float | int | bool | list[float]] = {}
     report: Presentation = Presentation()
