@@ -170,9 +170,11 @@ def _compile_cache() -> None:
     "Command line"). Set in the environment, so worker processes inherit it, and in
     ``jax.config`` if JAX is already imported. ``bench`` measures compilation and
     leaves it off."""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return  # the user's own cache: JAX read it at import
     path = compile_cache_dir()
-    if path is None or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-        return  # off, or the user's own cache (JAX read it at import)
+    if path is None:
+        return
     os.environ["JAX_COMPILATION_CACHE_DIR"] = str(path)
     os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(CACHE_MAX_BYTES))
     if "jax" in sys.modules:  # it read its configuration at import: tell it now
