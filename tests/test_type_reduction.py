@@ -325,6 +325,66 @@ def test_edge_case_values_by_hand():
     assert at("all_lower_zero") == pytest.approx((tl[i][wu[i] > 0].min(), tr[i][wu[i] > 0].max()))
 
 
+def _vertex_ratio(xi, theta, wl, wu, maximize):
+    """float64 ratio of the vertex a basis selects (which rules take the upper strength is
+    read off xi: those rules share the largest xi / w_upper, the others are below it by
+    the factor w_lower / w_upper)."""
+    q = xi / wu
+    up = q >= q.max(-1, keepdims=True) * (1 - 1e-4)
+    W = np.where(up, wu, wl)
+    return (W * theta).sum(-1) / W.sum(-1)
+
+
+@pytest.mark.parametrize("m", [3, 9])
+@pytest.mark.parametrize("spread", [1e-6, 1e-7])
+def test_exact_vertex_where_consequents_differ_below_ratio_rounding(m, spread):
+    """float32 consequents 0.5 + O(spread) (a g1_hat rule base near its initial 1/m): every
+    ratio rounds at ~3e-8, but the fixed-point test of "exact" forms differences of
+    consequents and must still pick an optimal vertex of the (float32) data. Comparing the
+    candidates' ratios, as "exact_onehot" does, picks a wrong one here."""
+    rng = np.random.default_rng(7 + m)
+    n = 256
+    tl = (0.5 + spread * rng.standard_normal((n, m))).astype(np.float32).astype(np.float64)
+    wl = rng.uniform(0, 0.5, (n, m)).astype(np.float32).astype(np.float64)
+    wu = (wl + rng.uniform(0.05, 0.5, (n, m))).astype(np.float32).astype(np.float64)
+    rl, rr = brute_force(tl, tl, wl, wu)
+
+    def excess(method):  # how far the selected vertices fall short of the optimum, / spread
+        _, _, xl, xr = run(method, tl, tl, wl, wu, dtype=F32)
+        el = _vertex_ratio(xl, tl, wl, wu, False) - rl
+        er = rr - _vertex_ratio(xr, tl, wl, wu, True)
+        return max(el.max(), er.max()) / spread
+
+    assert excess("exact") <= 1e-8  # float64 rounding of the check itself
+    assert excess("exact_onehot") > 0.05  # what the test is for
+
+
+def test_exact_ties_take_lower_for_y_l_and_upper_for_y_r(dtype):
+    """A rule whose consequent equals a bound may take either strength (the bound does not
+    change, the basis does): "exact" gives it the lower one at y_l and the upper one at
+    y_r. So equal consequents (the adaptive systems' initial state) give xi_l and xi_r the
+    normalised lower and upper strengths. Bases worked out by hand."""
+    th = np.array(
+        [
+            [0.5347] * 6,  # all equal
+            [0, 0.5, 0.5, 1, 1, 1],  # y_l = 0.5 = theta of rules 1, 2 ("tie_at_optimum")
+            [0, 0.5, 1, 2, 3, 4],  # y_r = 0.5 = theta of rule 1 (rules 3-5 do not fire)
+        ]
+    )
+    wl = np.array(
+        [[0.25, 0, 0.5, 0.125, 0, 1], [0, 0.25, 0.5, 0.5, 0, 0], [0.5, 0.25, 0.25, 0, 0, 0]]
+    )
+    wu = np.array([[1, 0.5, 0.75, 1, 0.25, 1], [0.5, 1, 0.75, 1, 0, 0], [1, 1, 0.5, 0, 0, 0]])
+    _, _, xl, xr = run("exact", th, th, wl, wu, dtype=dtype)
+    tol = dict(rtol=TOL[dtype]["rtol"], atol=TOL[dtype]["atol"])
+    np.testing.assert_allclose(xl[0], wl[0] / wl[0].sum(), **tol)
+    np.testing.assert_allclose(xr[0], wu[0] / wu[0].sum(), **tol)
+    # y_l = (0.5 * 0 + (0.25 + 0.5) * 0.5 + 0.5 * 1) / 1.75 = 0.5: rules 1, 2 take the lower
+    np.testing.assert_allclose(xl[1], np.array([0.5, 0.25, 0.5, 0.5, 0, 0]) / 1.75, **tol)
+    # y_r = (0.5 * 0 + 1 * 0.5 + 0.5 * 1) / 2 = 0.5: rule 1 takes the upper strength
+    np.testing.assert_allclose(xr[2], np.array([0.5, 1, 0.5, 0, 0, 0]) / 2, **tol)
+
+
 @pytest.mark.parametrize("method", METHODS)
 def test_nothing_fires_convention(method, dtype):
     """All upper strengths zero: y_l = y_r = 0, xi = 0, finite gradients."""

@@ -8,22 +8,29 @@ For consequents ``theta_l, theta_r`` (M,) and firing intervals ``[w_lower, w_upp
 Methods (a static ``method`` argument, like MATLAB's ``TypeReductionMethod``):
 
 ``"exact"`` (default)
-    Karnik-Mendel's fixed point without iteration or sorting. The optimum of ``y_l`` gives the
-    upper weight to every rule whose consequent is ``<= y_l`` and the lower weight to the rest,
-    so it is one of M+1 threshold candidates: "upper where ``theta_i <= theta_j``" for each j,
-    plus "all lower"; the smallest ratio wins (largest for ``y_r``, first one on ties). The
-    rule axis is unrolled (M is static: 3 or 9 in the controllers): every candidate is a few
-    elementwise selects and sums over the *other* axes, which stay whole arrays. So the
-    work is O(M^2) elementwise operations on arrays of the batch shape, no ``argsort``, no
-    gather: with a trailing batch (lane) axis XLA:CPU vectorises all of it
-    (:func:`jaxquad.sim.rollout` on lanes, ``benchmarks.bench_fuzzy``). Each candidate's score
-    is a single division and the shared scales end in one too: XLA:CPU copies cheap
-    elementwise producers into every consuming fusion but never a division, so these are
-    the points where intermediates are computed once (written naively, the M outputs each
-    re-derived every candidate: 3.5x the arithmetic of the whole closed-loop step).
+    Karnik-Mendel's fixed point without iteration, sorting or division. The optimum of
+    ``y_l`` gives the upper weight to every rule whose consequent is below ``y_l`` and the
+    lower weight to the rest (``y_r``: the upper weight at or above ``y_r``), so the switch is
+    at one of the M consequents. Candidate j switches at ``theta_j``, and the threshold is
+    the smallest ``theta_j`` whose candidate passes the fixed-point test
+    ``sum_i W_i (theta_i - theta_j) <= 0`` (its ratio is not above ``theta_j``;
+    :func:`_exact_rules`). The test forms differences of consequents, not ratios: it finds
+    the optimal vertex even where the consequents differ by less than the rounding of a
+    ratio (a float32 g1_hat rule base near 1/m, where comparing the candidates' ratios picks
+    a wrong vertex; tested). The rule axis is unrolled (M is static: 3 or 9 in the
+    controllers): every candidate is a few elementwise selects, multiply-adds and a compare
+    over the *other* axes, which stay whole arrays. So the work is O(M^2) elementwise
+    operations on arrays of the batch shape, no ``argsort``, no gather: with a trailing
+    batch (lane) axis XLA:CPU vectorises all of it (:func:`jaxquad.sim.rollout` on lanes,
+    ``benchmarks.bench_fuzzy``). The threshold is stored once and the weights rebuilt from
+    it; the shared scales end in one division: XLA:CPU copies cheap elementwise producers
+    into every consuming fusion but never a division, so these are the points where
+    intermediates are computed once.
 ``"exact_onehot"``
-    The same candidates as one (M+1, M) comparison mask per rule base, the winner picked by a
-    one-hot matmul (the previous default, kept as a cross-check).
+    The M + 1 threshold candidates (all lower strengths, then one per consequent) as one
+    (M+1, M) comparison mask per rule base; the smallest candidate ratio wins, picked by a
+    one-hot matmul (an earlier default, kept as a cross-check: comparing ratios, it can
+    miss the optimal vertex where the consequents differ by less than their rounding).
 ``"exact_sort"``
     The same fixed point from ``argsort`` over the M+1 switch points.
 ``"nie_tan"``
@@ -31,15 +38,17 @@ Methods (a static ``method`` argument, like MATLAB's ``TypeReductionMethod``):
 ``"km"``
     Iterative Karnik-Mendel (reference implementation for tests; slow, not for rollouts).
 
-Conventions: ties need no care (a rule whose consequent equals ``y_l`` may take any weight);
-zero lower strengths are fine; if every *upper* strength is zero the rule base does not fire
+Conventions: a rule whose consequent equals ``y_l`` may take either weight without changing
+``y_l``; "exact" gives it the lower one, and a rule at ``y_r`` the upper one (so equal
+consequents give ``xi_l``, ``xi_r`` the normalised lower and upper strengths); zero lower
+strengths are fine; if every *upper* strength is zero the rule base does not fire
 and the result is ``y_l = y_r = 0`` with ``xi_l = xi_r = 0`` and zero gradients.
 XLA:CPU flushes subnormals to zero, so strengths below the smallest normal number (about
 1e-38 in float32) count as zero. Before the candidates are compared the strengths are scaled by
 a power of two close to the inverse geometric mean of their largest and smallest positive value
 (exact, a ``stop_gradient`` constant; the result is scale invariant), so tiny but normal
-strengths do not underflow in ``theta * w`` (which would mis-rank candidates that only tiny
-strengths carry).
+strengths do not underflow in the products of strengths and consequents (which would
+mis-rank candidates that only tiny strengths carry).
 The exact methods are differentiable almost everywhere: ``d y_l / d theta_l = xi_l`` and the
 weights' gradients flow through the selected candidate (``d y_l / d w_i = (theta_l_i - y_l) /
 sum(w)`` for the bound in use); the final ``w / sum(w)`` is differentiated at a sum of ~1 so
@@ -81,40 +90,39 @@ def _divide_rules(w: list[Array]) -> list[Array]:
     return [vi * inv for vi in v]
 
 
-def _score(num: Array, den: Array, maximize: bool) -> Array:
-    """Candidate score ``num / den`` (negated to maximise), ``+inf`` where ``den = 0``.
+def _exact_rules(theta: list[Array], lo: list[Array], up: list[Array], maximize: bool):
+    """The basis of ``y_l`` (or ``y_r``, ``maximize``) of Eq. 3 by the fixed-point test, the
+    rule axis unrolled; each list entry is one rule.
 
-    One division yields the score itself (``1 / 0 = inf`` marks the invalid candidates):
-    XLA keeps divisions in their own fusion, so the candidate sums are computed once and
-    not again inside every consumer of the score.
-    """
-    ok = den > 0
-    score = jnp.where(ok, -num if maximize else num, 1.0) / jnp.where(ok, den, 0.0)
-    return jax.lax.stop_gradient(score)  # only compared: the gradient flows through W
+    The optimum of ``y_l`` gives the upper strength to the rules below it and the lower one
+    to the rest; that of ``y_r`` the upper strength to the rules at or above it. Candidate j
+    splits the same way at ``theta_j`` (``W^j``), and the threshold is the smallest
+    ``theta_j`` with ``g_j = sum_i W^j_i (theta_i - theta_j) <= 0``, i.e. whose candidate
+    ratio is ``<= theta_j``: ``g`` at ``y = theta_j`` is ``sum_i min_w w_i (theta_i - y)``
+    for ``y_l`` (``max_w`` for ``y_r``), which decreases in ``y`` and vanishes at the
+    bound. For ``y_l`` a candidate must also fire (``sum(W^j) > 0``): the split at a bound
+    that only rules with a zero lower strength attain passes the test vacuously (``g = 0``).
+    For ``y_r`` the smallest passing split always fires when the rule base does. If no
+    ``y_l`` split passes, every rule takes its upper strength. The weights of the winning
+    threshold are rebuilt once at the end (the gradient flows through them; a rule base
+    that does not fire gets ``W = 0`` and the result 0).
 
-
-def _exact_rules(theta: list[Array], w_a: list[Array], w_b: list[Array], maximize: bool):
-    """Threshold candidates with the rule axis unrolled; each list entry is one rule.
-
-    Candidate 0 is all ``w_b``; candidate j + 1 gives ``w_a`` to the rules with
-    ``theta_i <= theta_j``. Only the winning threshold is carried through the scan over the
-    candidates; its weights are rebuilt once at the end (the gradient flows through them).
+    Ties: a rule whose consequent equals ``y_l`` takes its lower strength, one that equals
+    ``y_r`` its upper strength; so when all consequents are equal (the adaptive systems'
+    initial state) ``xi_l`` and ``xi_r`` are the lower and the upper strengths normalised.
     """
     m = len(theta)
-    best = thr = None
-    for j in range(-1, m):
-        if j < 0:
-            W, cut = w_b, jnp.full_like(theta[0], -jnp.inf)
-        else:
-            W, cut = [jnp.where(theta[i] <= theta[j], w_a[i], w_b[i]) for i in range(m)], theta[j]
-        score = _score(_total([w * t for w, t in zip(W, theta, strict=True)]), _total(W), maximize)
-        if best is None:
-            best, thr = score, cut
-        else:
-            take = score < best
-            best, thr = jnp.where(take, score, best), jnp.where(take, cut, thr)
-    thr = materialize(thr)  # the selection chain once, not once per rule that reads it
-    return _divide_rules([jnp.where(theta[i] <= thr, w_a[i], w_b[i]) for i in range(m)])
+    inside = jnp.greater_equal if maximize else jnp.less  # the rules given the upper strength
+    thr = jnp.full_like(theta[0], jnp.inf)
+    for j in range(m):
+        W = [jnp.where(inside(theta[i], theta[j]), up[i], lo[i]) for i in range(m)]
+        terms = [W[i] * (theta[i] - theta[j]) for i in range(m) if i != j]
+        ok = (_total(terms) <= 0) if terms else jnp.full_like(thr, True, bool)
+        if not maximize:
+            ok = ok & (_total(W) > 0)
+        thr = jnp.minimum(thr, jnp.where(ok, theta[j], jnp.inf))
+    thr = jax.lax.stop_gradient(materialize(thr))  # once, not once per rule that reads it
+    return _divide_rules([jnp.where(inside(theta[i], thr), up[i], lo[i]) for i in range(m)])
 
 
 def _normalise_rules(lo: list[Array], up: list[Array]) -> tuple[list[Array], list[Array]]:
@@ -136,7 +144,7 @@ def _basis_rules(theta_l, theta_r, w_lower, w_upper, method: str, axis: int):
     if method == "nie_tan":
         xi_l = xi_r = _divide_rules([a + b for a, b in zip(lo, up, strict=True)])
     else:
-        xi_l = _exact_rules(tl, up, lo, False)
+        xi_l = _exact_rules(tl, lo, up, False)
         xi_r = _exact_rules(tr, lo, up, True)
     return jnp.stack(xi_l, axis), jnp.stack(xi_r, axis)
 
