@@ -99,7 +99,7 @@ def run(args) -> int:
         f"{t['chunks_run']} chunks run ({t['chunks_skipped']} already done): compile "
         f"{t['compile_s']:.1f} s, run {t['run_s']:.1f} s"
         + (f" ({rate:.3g} env-steps/s)" if rate else "")
-        + f", worst seeds {t['worst_resim_s']:.1f} s, report {t['report_s']:.1f} s"
+        + f", report {t['report_s']:.1f} s (worst seeds re-run in {t['worst_resim_s']:.1f} s of it)"
     )
     print(f"wrote {', '.join(written)} to {out}")
     return 0

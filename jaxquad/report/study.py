@@ -24,7 +24,7 @@ from jaxquad.files import atomic_write, json_safe, png_bytes
 from jaxquad.report import build, figures_mc, html, montecarlo
 from jaxquad.sweep.outputs import environment
 
-__all__ = ["OWNED", "prepare", "figures", "write", "run"]
+__all__ = ["OWNED", "prepare", "figures", "worst_figures", "write", "run"]
 
 #: files a report owns in DIR besides ``chunks/`` (``--force`` removes these, nothing else)
 OWNED = ("report.html", "report.json", "config.toml", "envelope_position.png",
@@ -45,8 +45,8 @@ def prepare(out: Path, text: str, force: bool) -> None:
     atomic_write(out / "config.toml", text)
 
 
-def figures(cfg, results: dict, worst: dict) -> dict[str, tuple[bytes, str]]:
-    """``{file stem: (png, caption)}`` in display order."""
+def figures(cfg, results: dict) -> dict[str, tuple[bytes, str]]:
+    """``{file stem: (png, caption)}`` of the Monte Carlo (ECDFs, envelopes), display order."""
     sim = cfg.sim_config()
     out = {}
     healthy = {}
@@ -70,6 +70,13 @@ def figures(cfg, results: dict, worst: dict) -> dict[str, tuple[bytes, str]]:
             f"{kind.capitalize()} errors e = X_d - X over time: median and 5-95 % band over every "
             f"healthy seed, traces recorded in the Monte Carlo itself at {hz:g} Hz.",
         )
+    return out
+
+
+def worst_figures(cfg, results: dict, worst: dict) -> dict[str, tuple[bytes, str]]:
+    """``{file stem: (png, caption)}`` of the re-simulated worst seeds, one per controller."""
+    sim = cfg.sim_config()
+    out = {}
     for name, runs in worst.items():
         if runs:
             rms = [w["rmse_pos"] for w in build.worst_list(results[name], cfg.report.worst)]
@@ -98,37 +105,41 @@ def run(
     """Run the missing chunks and write every output; returns the files and the timings."""
     t0 = time.perf_counter()
     k = min(cfg.report.worst, cfg.seeds.count)
+    names = cfg.controllers if k else ()
+
+    def resimulate(name, program, seeds):
+        t = time.perf_counter()
+        runs = montecarlo.worst_runs(cfg, base_cfg, name, seeds, program.result())
+        return runs, time.perf_counter() - t
+
     # the worst seeds' programs compile in the background, beside the Monte Carlo's (XLA
-    # releases the GIL): they need only the number of seeds
-    pool = ThreadPoolExecutor(1)
+    # releases the GIL): they need only the number of seeds. Their runs then go beside the
+    # Monte Carlo figures, which do not need them.
+    compile_pool, run_pool = ThreadPoolExecutor(1), ThreadPoolExecutor(max(len(names), 1))
     try:
-        programs = {
-            n: pool.submit(montecarlo.worst_program, cfg, base_cfg, n, k)
-            for n in (cfg.controllers if k else ())
-        }
+        programs = {n: compile_pool.submit(montecarlo.worst_program, cfg, base_cfg, n, k)
+                    for n in names}  # fmt: skip
         stats = montecarlo.run_chunks(cfg, base_cfg, out, fingerprint, progress)
         results = montecarlo.collect(cfg, out)
         t1 = time.perf_counter()
-        worst = {
-            n: montecarlo.worst_runs(
-                cfg, base_cfg, n, montecarlo.worst_seeds(r, k), programs[n].result() if k else None
-            )
-            for n, r in results.items()
-        }
+        runs = {n: run_pool.submit(resimulate, n, programs[n], montecarlo.worst_seeds(r, k))
+                for n, r in results.items() if n in programs}  # fmt: skip
+        images = figures(cfg, results)
+        worst = {n: f.result() for n, f in runs.items()}
     finally:
-        pool.shutdown(wait=False, cancel_futures=True)
-    t2 = time.perf_counter()
+        for pool in (compile_pool, run_pool):
+            pool.shutdown(wait=False, cancel_futures=True)
+    images.update(worst_figures(cfg, results, {n: w[0] for n, w in worst.items()}))
     params = {n: jq.make(n, config=base_cfg)[1] for n in results}
     env = environment()
     timing = dict(
         command=env.pop("command"),
         created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         **stats,
-        worst_resim_s=t2 - t1,
+        worst_resim_s=max((w[1] for w in worst.values()), default=0.0),
     )
     report = build.report_dict(cfg, base_cfg, results, params, env, timing, text)
-    images = figures(cfg, results, worst)
-    timing["report_s"] = time.perf_counter() - t2
+    timing["report_s"] = time.perf_counter() - t1
     timing["total_s"] = time.perf_counter() - t0
     report["run"] = timing
     return write(out, report, images), timing
