@@ -6,8 +6,8 @@ the smallest observed value ``x`` with ``F_n(x) >= q``), so every statistic but 
 an observed seed's value. The bootstrap is the percentile bootstrap over seeds, drawn once
 per controller with ``numpy.random.default_rng(rng_seed).integers(0, n, (B, n))`` (the same
 resamples for every metric, reproducible), and computed without materialising the
-resamples: resample ``b`` picks seed ``i`` ``counts[b, i]`` times, so its mean is
-``counts[b] @ v / n`` and its q-quantile the smallest sorted value whose cumulative count
+resamples: resample ``b`` picks seed ``i`` ``counts[i, b]`` times, so its mean is
+``v @ counts[:, b] / n`` and its q-quantile the smallest sorted value whose cumulative count
 reaches ``ceil(q n)`` -- the same numbers as sorting each resample (tested against that
 brute force).
 """
@@ -28,10 +28,13 @@ QUANTILES = {"median": 0.5, "p95": 0.95, "p99": 0.99}
 
 
 def bootstrap_counts(n: int, n_boot: int, rng_seed: int) -> np.ndarray:
-    """(B, n) multiplicities of the seeds in ``B`` bootstrap resamples of ``n`` seeds."""
+    """(n, B) multiplicities of the n seeds in ``B`` bootstrap resamples, one row per seed,
+    in the narrowest unsigned integer type that holds them (``uint8`` in practice: a seed
+    is drawn about ln n / ln ln n times at most)."""
     idx = np.random.default_rng(rng_seed).integers(0, n, size=(n_boot, n))
-    flat = (idx + n * np.arange(n_boot)[:, None]).ravel()
-    return np.bincount(flat, minlength=n_boot * n).reshape(n_boot, n).astype(np.int32)
+    flat = (idx * n_boot + np.arange(n_boot)[:, None]).ravel()
+    counts = np.bincount(flat, minlength=n_boot * n).reshape(n, n_boot)
+    return counts.astype(np.min_scalar_type(counts.max(initial=0)))
 
 
 def _rank(q: float, n: int) -> int:
@@ -41,7 +44,7 @@ def _rank(q: float, n: int) -> int:
 
 def describe(v: np.ndarray, counts: np.ndarray | None, ci: float = 0.95) -> dict:
     """``n``, ``mean``, ``median``, ``p95``, ``p99``, ``worst`` (the max) of ``v`` and, with
-    bootstrap ``counts`` (B, n), ``ci`` = ``{stat: [lo, hi]}`` for mean and the quantiles
+    bootstrap ``counts`` (n, B), ``ci`` = ``{stat: [lo, hi]}`` for mean and the quantiles
     (percentile bootstrap at level ``ci``). ``None`` for every statistic of an empty ``v``."""
     v = np.asarray(v, np.float64)
     n = v.size
@@ -53,12 +56,16 @@ def describe(v: np.ndarray, counts: np.ndarray | None, ci: float = 0.95) -> dict
     out["worst"] = float(v.max())
     if counts is None:
         return out
+    boots = {"mean": v @ counts.astype(np.float64) / n}
     order = np.argsort(v, kind="stable")
-    vs, c = v[order], counts[:, order]
-    boots = {"mean": c @ vs / n}
-    cum = np.cumsum(c, axis=1)
+    # cumulative counts over the sorted seeds, a row at a time (each a vector over the B
+    # resamples: 4x faster than numpy's cumsum along either axis); a column sums to n
+    cum = counts[order].astype(np.min_scalar_type(-n))
+    for i in range(1, n):
+        np.add(cum[i - 1], cum[i], out=cum[i])
     for k, q in QUANTILES.items():
-        boots[k] = vs[np.argmax(cum >= _rank(q, n), axis=1)]
+        # the first sorted seed whose cumulative count reaches the rank (cum is nondecreasing)
+        boots[k] = v[order][np.count_nonzero(cum < _rank(q, n), axis=0)]
     a = (1 - ci) / 2
     out["ci"] = {k: [float(x) for x in np.quantile(b, [a, 1 - a])] for k, b in boots.items()}
     return out
