@@ -191,6 +191,11 @@ def test_divergence_is_data_literal_cmtc(compiled):
     np.testing.assert_array_equal(
         tr["X"][after], np.broadcast_to(tr["X"][after][0], (after.sum(), 12))
     )
+    # ... where it diverged, not where it started (a frozen lane carries X(0) as the benign
+    # input of its discarded steps; the record keeps its last healthy state)
+    # (here theta' = -44.5 rad/s at the last healthy step; X(0) is at rest)
+    frozen = tr["X"][after][0]
+    assert np.abs(frozen[7:10] - tr["X"][0][7:10]).max() > 10.0
     # the same controller in its standard form does not diverge on this horizon
     m_std = compiled("cmtc", cfg)(params_for("cmtc", dtype), paper_scenario(dtype))[0]
     assert not bool(m_std["diverged"])

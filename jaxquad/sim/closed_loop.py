@@ -156,12 +156,17 @@ class Trajectory(NamedTuple):
 
 
 class Carry(NamedTuple):
+    """The scan state. A lane that has diverged carries the initial plant and controller
+    states in ``offset`` and ``ctrl`` (the benign input of its discarded steps) and, when a
+    trajectory is recorded, its last healthy offset in ``last``."""
+
     offset: Array  # (12,) X - X_ref(t): the plant state in the shifted frame (module docstring)
     ctrl: object
     acc: object
     u_prev: Array
     alive: Array
     t_div: Array
+    last: Array | None = None  # (12,) a diverged lane's offset at t_div - dt (decimate > 0)
 
 
 def lane_shape(sc: Scenario) -> tuple[int, ...]:
@@ -206,11 +211,10 @@ def _parts(controller: Controller, params, sc: Scenario, cfg: SimConfig):
         # stored once: computed inside each fusion, the scan index is a load LLVM cannot
         # hoist, which keeps those loops scalar (:mod:`jaxquad.numerics.fusion`)
         t = materialize(k.astype(dtype) * dt)
-        # a frozen (diverged) lane steps from its initial state instead of the state that
+        # a frozen (diverged) lane carries its initial state instead of the state that
         # diverged, so the discarded step is finite and its gradient 0, not 0 * inf = NaN
-        alive = carry.alive
-        offset = jnp.where(alive, carry.offset, offset0)
-        ctrl_in = jax.tree.map(lambda a, b: jnp.where(alive, a, b), carry.ctrl, ctrl0)
+        # (stored there when it diverges: no select of the whole state at every step)
+        alive, offset, ctrl_in = carry.alive, carry.offset, carry.ctrl
         obs = offset + sc.noise_std * noise(sc.noise_key, k) if cfg.noise else offset
         X_obs = reference_state(ref, t) + obs  # the same X_ref(t) as the plant step's (CSE)
         u, ctrl, aux = controller.step(params, ctrl_in, X_obs, t, ref, dt, offset=obs)
@@ -228,17 +232,21 @@ def _parts(controller: Controller, params, sc: Scenario, cfg: SimConfig):
             carry.acc, windows, t, e, u, carry.u_prev, aux["sat"], counted, dt, pen
         )
         keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)  # noqa: E731
+        # the recorded state (dropped by XLA when only metrics are kept); a frozen lane stays
+        # where it diverged (its last healthy state)
+        healthy = offset if carry.last is None else jnp.where(alive, offset, carry.last)
+        X = reference_state(ref, jnp.where(alive, t, carry.t_div - dt)) + healthy
         nxt = Carry(
-            offset=keep(new, carry.offset),
-            ctrl=keep(ctrl, carry.ctrl),
+            offset=keep(new, offset0),
+            # carry.ctrl (ctrl0 in a frozen lane) as an operand lets XLA update the carried
+            # buffers in place: with ctrl0 alone it copied 11 of them in every step
+            ctrl=keep(ctrl, jax.tree.map(lambda a, b: jnp.where(alive, a, b), ctrl0, carry.ctrl)),
             acc=acc,
             u_prev=jnp.where(alive, u, carry.u_prev),
             alive=ok,
             t_div=jnp.where(alive & ~ok, t + dt, carry.t_div),
+            last=None if carry.last is None else healthy,
         )
-        # the recorded state (dropped by XLA when only metrics are kept); a frozen lane stays
-        # where it diverged
-        X = reference_state(ref, jnp.where(alive, t, carry.t_div - dt)) + carry.offset
         out = Trajectory(t, X, u, e, aux["s"], aux["phi_d"], aux["theta_d"])
         return nxt, out
 
@@ -250,6 +258,7 @@ def _parts(controller: Controller, params, sc: Scenario, cfg: SimConfig):
             jnp.zeros((4, *lanes), dtype),
             jnp.full(lanes, True),
             jnp.full(lanes, jnp.inf, dtype),
+            offset0 if cfg.decimate > 0 else None,
         )
 
     def finish(carry: Carry) -> Metrics:
