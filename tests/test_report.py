@@ -84,9 +84,10 @@ def tiny(tmp_path_factory):
 # --- statistics against independent references -------------------------------------------
 
 
-def test_bootstrap_matches_brute_force():
+@pytest.mark.parametrize("n", [37, 128, 255])  # the cumulative counts fit int8 / need int16
+def test_bootstrap_matches_brute_force(n):
     rng = np.random.default_rng(3)
-    v = np.round(rng.lognormal(size=37), 2)  # ties, as metrics of healthy runs can have
+    v = np.round(rng.lognormal(size=n), 2)  # ties, as metrics of healthy runs can have
     B, level = 300, 0.9
     got = stats.describe(v, stats.bootstrap_counts(v.size, B, 11), level)
     idx = np.random.default_rng(11).integers(0, v.size, size=(B, v.size))

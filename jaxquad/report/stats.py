@@ -59,8 +59,9 @@ def describe(v: np.ndarray, counts: np.ndarray | None, ci: float = 0.95) -> dict
     boots = {"mean": v @ counts.astype(np.float64) / n}
     order = np.argsort(v, kind="stable")
     # cumulative counts over the sorted seeds, a row at a time (each a vector over the B
-    # resamples: 4x faster than numpy's cumsum along either axis); a column sums to n
-    cum = counts[order].astype(np.min_scalar_type(-n))
+    # resamples: 4x faster than numpy's cumsum along either axis); a column sums to n, so
+    # a signed type that holds -(n + 1) holds it
+    cum = counts[order].astype(np.min_scalar_type(-(n + 1)))
     for i in range(1, n):
         np.add(cum[i - 1], cum[i], out=cum[i])
     for k, q in QUANTILES.items():
