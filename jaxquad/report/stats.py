@@ -58,6 +58,7 @@ def describe(v: np.ndarray, counts: np.ndarray | None, ci: float = 0.95) -> dict
         return out
     boots = {"mean": v @ counts.astype(np.float64) / n}
     order = np.argsort(v, kind="stable")
+    vs = v[order]
     # cumulative counts over the sorted seeds, a row at a time (each a vector over the B
     # resamples: 4x faster than numpy's cumsum along either axis); a column sums to n, so
     # a signed type that holds -(n + 1) holds it
@@ -66,7 +67,7 @@ def describe(v: np.ndarray, counts: np.ndarray | None, ci: float = 0.95) -> dict
         np.add(cum[i - 1], cum[i], out=cum[i])
     for k, q in QUANTILES.items():
         # the first sorted seed whose cumulative count reaches the rank (cum is nondecreasing)
-        boots[k] = v[order][np.count_nonzero(cum < _rank(q, n), axis=0)]
+        boots[k] = vs[np.count_nonzero(cum < _rank(q, n), axis=0)]
     a = (1 - ci) / 2
     out["ci"] = {k: [float(x) for x in np.quantile(b, [a, 1 - a])] for k, b in boots.items()}
     return out
