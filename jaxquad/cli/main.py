@@ -133,8 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: XLA options the CLI turns on unless ``XLA_FLAGS`` already sets them: 512-bit vectors
-#: (AVX-512 machines; a hint elsewhere), ~13 % faster closed loops (README, "Performance")
-CPU_FLAGS = {"xla_cpu_prefer_vector_width": "512"}
+#: (AVX-512 machines; a hint elsewhere), ~13 % faster closed loops; LLVM at -O2 instead of
+#: -O3, ~20 % less compile time for the same speed and the same numbers (README,
+#: "Performance")
+CPU_FLAGS = {"xla_cpu_prefer_vector_width": "512", "xla_backend_optimization_level": "2"}
 
 
 def _default_xla_flags() -> None:

@@ -9,9 +9,11 @@ One chunk is one call of the public batched evaluation
 the family's numbers compiled in as constants (as :func:`jaxquad.batch.run` does), which
 returns the in-scan metrics over the windows and the tracking errors ``e`` (6 axes)
 decimated to ``report.envelope_hz`` -- the only trajectory kept of every seed (the rest of
-the decimated record is dropped by XLA). Chunks go round-robin to ``jax.devices()`` (one
-single-device program per device, compiled in parallel and cached by
-:func:`jaxquad.batch.compile_per_device`), one in flight per device. No operation mixes
+the decimated record is dropped by XLA). Chunks go round-robin to one worker thread per device
+(:func:`workers`), each running its chunks one after the other: on CPU all workers call one
+program compiled for the first host device (XLA:CPU runs the calls side by side, one core
+each), elsewhere each device has its own (compiled in parallel and cached by
+:func:`jaxquad.batch.compile_per_device`). No operation mixes
 lanes, so a seed's numbers do not depend on the chunk it ran in: resuming, or another chunk
 size, gives the same numbers bit for bit (tested).
 
@@ -24,7 +26,9 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import NamedTuple
 
@@ -42,8 +46,8 @@ from jaxquad.sim.batched import evaluate_pairs
 from jaxquad.sweep.run import chunk_path, read_chunk
 
 __all__ = [
-    "Plan", "plan", "run_chunks", "collect", "worst_program", "worst_runs", "worst_seeds",
-    "position_rms",
+    "Plan", "plan", "workers", "run_chunks", "collect", "worst_program", "worst_runs",
+    "worst_seeds", "position_rms",
 ]  # fmt: skip
 
 
@@ -98,13 +102,22 @@ def _write(out: Path, c: int, name: str, seeds, m, e, fingerprint: str) -> None:
     atomic_savez(chunk_path(out, c), **data)
 
 
+def workers(devs: list) -> list:
+    """The device of each worker thread of the Monte Carlo: on CPU every worker runs one
+    program on the first host device (XLA:CPU runs calls from several threads at once, so
+    N workers keep N cores busy with one compile instead of N); elsewhere one worker per
+    device, each with its own program."""
+    return [devs[0]] * len(devs) if devs[0].platform == "cpu" else list(devs)
+
+
 def run_chunks(cfg, base_cfg, out: Path, fingerprint: str, progress: bool = True) -> dict:
     """Run the chunks with no file in ``out/chunks`` yet; returns timings (``compile_s``,
     ``run_s``, ``env_steps``, ``env_steps_per_s``, ``chunks_run``, ``chunks_skipped``)."""
     p, sim, family = plan(cfg), cfg.sim_config(), cfg.disturbance_family()
     todo = [c for c in range(p.n_chunks) if not chunk_path(out, c).exists()]
     (Path(out) / "chunks").mkdir(parents=True, exist_ok=True)
-    devs = jax.devices()
+    slots = workers(jax.devices())
+    devs = list(dict.fromkeys(slots))
     stats = dict(compile_s=0.0, run_s=0.0, env_steps=0, chunks_run=0)
     stats["chunks_skipped"] = p.n_chunks - len(todo)
     exes, fixed = {}, {}
@@ -119,32 +132,46 @@ def run_chunks(cfg, base_cfg, out: Path, fingerprint: str, progress: bool = True
         stats["compile_s"] += t
     runs = sum(len(p.chunk_seeds(c)[1]) for c in todo)
     bar = tqdm(total=runs, unit="run", desc="report", file=sys.stderr, disable=not progress)
-    pending, start = [], time.perf_counter()
+    lock, start = threading.Lock(), time.perf_counter()
+    pause = float(os.environ.get("JAXQUAD_REPORT_CHUNK_PAUSE", "0") or 0)
 
-    def collect():
-        c, name, seeds, (m, traj) = pending.pop(0)
+    def one(c: int, d) -> None:  # run, fetch and write chunk c on device d
+        name, seeds = p.chunk_seeds(c)
+        padded = np.concatenate([seeds, np.full(p.chunk - len(seeds), seeds[-1], np.int32)])
+        m, traj = exes[name][d](jax.device_put(padded, d), *fixed[name][d])
         m, e = jax.tree.map(np.asarray, m), np.asarray(traj["e"])
         _write(out, c, name, seeds, m, e, fingerprint)
-        stats["env_steps"] += len(seeds) * sim.n_steps
-        stats["chunks_run"] += 1
-        stats["run_s"] = time.perf_counter() - start
-        bar.update(len(seeds))
-        bar.set_postfix_str(f"{stats['env_steps'] / stats['run_s']:.3g} env-steps/s", False)
-        pause = float(os.environ.get("JAXQUAD_REPORT_CHUNK_PAUSE", "0") or 0)
+        with lock:
+            stats["env_steps"] += len(seeds) * sim.n_steps
+            stats["chunks_run"] += 1
+            stats["run_s"] = time.perf_counter() - start
+            bar.update(len(seeds))
+            bar.set_postfix_str(f"{stats['env_steps'] / stats['run_s']:.3g} env-steps/s", False)
         if pause:
             time.sleep(pause)
 
-    for j, c in enumerate(todo):
-        name, seeds = p.chunk_seeds(c)
-        d = devs[j % len(devs)]
-        padded = np.concatenate([seeds, np.full(p.chunk - len(seeds), seeds[-1], np.int32)])
-        args = (jax.device_put(padded, d), *fixed[name][d])
-        pending.append((c, name, seeds, exes[name][d](*args)))
-        if len(pending) >= len(devs):
-            collect()
-    while pending:
-        collect()
-    bar.close()
+    stop = threading.Event()  # set on the first error or Ctrl-C: the chunks in flight end
+
+    def worker(w: int) -> None:  # worker w takes chunks w, w + n, w + 2n, ... of the to-do
+        try:
+            for c in todo[w :: len(slots)]:
+                if stop.is_set():
+                    return
+                one(c, slots[w])
+        except BaseException:
+            stop.set()
+            raise
+
+    pool = ThreadPoolExecutor(len(slots))
+    try:
+        for f in [pool.submit(worker, w) for w in range(len(slots))]:
+            f.result()
+    except BaseException:
+        stop.set()
+        raise
+    finally:
+        pool.shutdown(wait=False)
+        bar.close()
     stats["env_steps_per_s"] = stats["env_steps"] / stats["run_s"] if stats["run_s"] else None
     return stats
 
