@@ -2,12 +2,9 @@
 
 :func:`run` flattens the requested pairs (``mode="grid"``: all seeds x all gain sets, gain
 set outermost; ``mode="zip"``: seed i with gain set i) and evaluates them chunk by chunk.
-Each chunk's pair axis is split over the devices, one shard each, all run at once: on a
-GPU every device runs its own single-device program on its shard (``device_put`` with a
-``NamedSharding``, asynchronous dispatch); on CPU, where the host devices are cores of one
-machine, every shard runs the one program compiled for the first device, each from its own
-thread (XLA:CPU runs calls from several threads side by side), so N host devices cost one
-compile. In that program a ``lax.map`` walks blocks of exactly ``lanes``
+Each chunk's pair axis is laid out over a 1-D ``Mesh`` of devices (``device_put`` with a
+``NamedSharding``); every device runs one single-device program on its shard, all devices at
+once (asynchronous dispatch). In that program a ``lax.map`` walks blocks of exactly ``lanes``
 pairs; each block is the public batched evaluation
 (:func:`~jaxquad.sim.batched.evaluate_pairs`): scenarios drawn from their seeds, run as *one*
 :func:`~jaxquad.sim.rollout` in the lanes layout (every per-run
@@ -29,8 +26,7 @@ rollout and never touch other lanes.
 Programs are cached on the static things, all compared by value (controller name and
 options, family, config, lanes, per-device chunk, device, shapes, dtypes), in a bounded LRU
 cache (:data:`CACHE_SIZE` programs): new gain values or seeds never recompile. With N
-GPUs there are N compiles of the same program, run in parallel threads; N CPU host devices
-share one.
+devices there are N compiles of the same program, run in parallel threads.
 """
 
 from __future__ import annotations
@@ -206,69 +202,36 @@ def _split(tree, sharding: NamedSharding) -> dict:
 
 
 def _evaluate(key, make, pair_seed, pair_gain, gains, fixed, devs, chunk, bar):
-    """Run all chunks; metrics (P, ...) and the compile and run wall times.
-
-    Each chunk is split into one shard per device. Elsewhere than on CPU every device runs
-    its own program (asynchronous dispatch, one chunk in flight while the previous is
-    fetched). On CPU the host devices are cores of one machine: every shard runs the one
-    program compiled for the first device, from one thread per device (XLA:CPU runs calls
-    from several threads side by side), so N devices cost one compile, not N."""
+    """Run all chunks (one in flight while the previous is fetched); metrics (P, ...) and
+    the compile and run wall times."""
     n_pairs, n_chunks = len(pair_seed), -(-len(pair_seed) // chunk)
     index = np.zeros(n_chunks * chunk, np.int64)
     index[:n_pairs] = np.arange(n_pairs)
     shard = NamedSharding(Mesh(np.asarray(devs), ("batch",)), P("batch"))
 
-    def chunk_inputs(c):  # (seeds, gains) of chunk c, on the host
+    def inputs(c):  # {device: (seeds, gains, params, base, ranges)} of chunk c
         sel = index[c * chunk : (c + 1) * chunk]
-        return pair_seed[sel], jax.tree.map(lambda a: a[pair_gain[sel]], gains)
+        g = jax.tree.map(lambda a: a[pair_gain[sel]], gains)
+        return {d: (*sg, *fixed[d]) for d, sg in _split((pair_seed[sel], g), shard).items()}
 
-    def inputs(c):  # {device: (seeds, gains, params, base)} of chunk c
-        return {d: (*sg, *fixed[d]) for d, sg in _split(chunk_inputs(c), shard).items()}
+    first = inputs(0)
+    fns, compile_s = compile_per_device((*key, signature(*first[devs[0]])), make, first)
+    outs, pending = [], []
 
-    def fetch(out):
-        return jax.tree.map(np.asarray, out)._asdict()
-
-    outs = []
-
-    def collect(parts):
+    def collect():
+        parts = [jax.tree.map(np.asarray, o)._asdict() for o in pending.pop(0)]
         outs.append({k: np.concatenate([o[k] for o in parts]) for k in parts[0]})
         bar.update(min(chunk, n_pairs - (len(outs) - 1) * chunk))
 
-    if devs[0].platform == "cpu":
-        d0, n = devs[0], len(devs)
-
-        def shard_inputs(c, w):  # shard w of chunk c (the rows NamedSharding gives device w)
-            per = chunk // n
-            sg = jax.tree.map(lambda a: a[w * per : (w + 1) * per], chunk_inputs(c))
-            return (*jax.device_put(sg, d0), *fixed[d0])
-
-        first = shard_inputs(0, 0)
-        (fn,), compile_s = compile_per_device((*key, signature(*first)), make, {d0: first})
-        t0 = time.perf_counter()
-        with ThreadPoolExecutor(n) as pool:
-            futs = [pool.submit(lambda c, w: fetch(fn(*shard_inputs(c, w))), c, w)
-                    for c in range(n_chunks) for w in range(n)]  # fmt: skip
-            try:
-                for c in range(n_chunks):
-                    collect([f.result() for f in futs[c * n : (c + 1) * n]])
-            except BaseException:
-                for f in futs:
-                    f.cancel()
-                raise
-        run_s = time.perf_counter() - t0
-    else:
-        first = inputs(0)
-        fns, compile_s = compile_per_device((*key, signature(*first[devs[0]])), make, first)
-        pending = []
-        t0 = time.perf_counter()
-        for c in range(n_chunks):
-            args = first if c == 0 else inputs(c)
-            pending.append([fn(*args[d]) for fn, d in zip(fns, devs, strict=True)])
-            if len(pending) > 1:
-                collect([fetch(o) for o in pending.pop(0)])
-        while pending:
-            collect([fetch(o) for o in pending.pop(0)])
-        run_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for c in range(n_chunks):
+        args = first if c == 0 else inputs(c)
+        pending.append([fn(*args[d]) for fn, d in zip(fns, devs, strict=True)])
+        if len(pending) > 1:
+            collect()
+    while pending:
+        collect()
+    run_s = time.perf_counter() - t0
     return {k: np.concatenate([o[k] for o in outs])[:n_pairs] for k in outs[0]}, compile_s, run_s
 
 
