@@ -1,4 +1,4 @@
-"""float32 polynomial sine/cosine against float64 NumPy, and their derivatives."""
+"""float32 polynomial sine/cosine and arcsine against float64 NumPy, and their derivatives."""
 
 import jax
 import jax.numpy as jnp
@@ -34,3 +34,24 @@ def test_float64_is_jnp_sin_cos():
     s, c = fm.sincos(x)
     np.testing.assert_array_equal(s, jnp.sin(x))
     np.testing.assert_array_equal(c, jnp.cos(x))
+
+
+def test_float32_asin_within_two_ulps_against_float64():
+    rng = np.random.default_rng(1)
+    edges = [-1.0, -0.5, -0.0, 0.0, 0.5, 1.0, np.nextafter(0.5, 1), np.nextafter(0.5, 0), 1e-30]
+    x = np.concatenate([rng.uniform(-1, 1, 400_000), edges]).astype(np.float32)
+    out = jax.jit(fm.asin)(jnp.asarray(x))
+    y = np.asarray(out, np.float64)
+    ref = np.arcsin(x.astype(np.float64))
+    rel = np.abs(y - ref) / np.maximum(np.abs(ref), np.finfo(np.float32).tiny)
+    assert out.dtype == jnp.float32 and np.max(rel) < 3e-7  # jnp.arcsin: 1.7e-7
+    assert np.all(np.sign(y) == np.sign(ref))
+
+
+def test_asin_derivative_and_float64_path():
+    x = jnp.linspace(-0.999, 0.999, 201, dtype=jnp.float32)
+    d = jax.vmap(jax.grad(fm.asin))(x)
+    xd = np.asarray(x, np.float64)
+    np.testing.assert_allclose(d, 1 / np.sqrt(1 - xd**2), rtol=3e-6)
+    x64 = jnp.linspace(-1.0, 1.0, 1001, dtype=jnp.float64)
+    np.testing.assert_array_equal(fm.asin(x64), jnp.arcsin(x64))

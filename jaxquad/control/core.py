@@ -30,6 +30,7 @@ from jaxquad.control.sliding import latch_tr, safe_divide, sliding_surface
 from jaxquad.fuzzy import IT2Gaussian, gaussian, it2_gaussian, type_reduce_basis
 from jaxquad.fuzzy import weighted_average_basis as t1_basis
 from jaxquad.numerics import compensated
+from jaxquad.numerics.fusion import materialize
 from jaxquad.numerics.unrolled import axis_sum
 from jaxquad.plant.reference import HelixReference, desired_attitude, reference
 
@@ -206,11 +207,16 @@ def allocate(
     g56 = adaptive.theta_g[3:] * u1
     u56 = safe_divide(num[4:], g56, g_floor)
     phi_d, theta_d, sat = desired_attitude(u56[0], u56[1], X[3])
+    # stored once: the arcsines are otherwise recomputed by each consumer (XLA:CPU copies
+    # cheap producers into every fusion that reads them, :mod:`jaxquad.numerics.fusion`)
+    phi_d, theta_d = materialize(phi_d), materialize(theta_d)
     cmd = jnp.stack([phi_d, theta_d])
     acc = filter_accel(cf, cmd, design.filter_omega, design.filter_zeta)
-    num_att = num[1:4].at[0:2].add(acc)
-    u234 = safe_divide(num_att, adaptive.theta_g[:3], g_floor)
-    u = jnp.concatenate([u1[None], u234, u56])
+    # u2, u3 (with the filter's acceleration) apart from u4: an ``.at[].add`` of the rows
+    # becomes a dynamic-update-slice inside the division's fusion, which XLA:CPU leaves scalar
+    u23 = safe_divide(num[1:3] + acc, adaptive.theta_g[:2], g_floor)
+    u4 = safe_divide(num[3], adaptive.theta_g[2], g_floor)
+    u = jnp.concatenate([u1[None], u23, u4[None], u56])
     cf_next = filter_advance(cf, acc, dt)
     return Allocation(u, phi_d, theta_d, sat, cf_next)
 

@@ -99,7 +99,7 @@ def safe_arcsin(a: Array) -> tuple[Array, Array]:
     saturated = jnp.abs(a) >= lim
     inside = jnp.abs(a) < lim
     a_safe = jnp.where(inside, a, 0.0)
-    return jnp.where(inside, jnp.arcsin(a_safe), jnp.sign(a) * jnp.arcsin(lim)), saturated
+    return jnp.where(inside, fm.asin(a_safe), jnp.sign(a) * fm.asin(lim)), saturated
 
 
 def desired_attitude(u5: Array, u6: Array, psi: Array) -> tuple[Array, Array, Array]:
