@@ -137,10 +137,22 @@ def _normalise_rules(lo: list[Array], up: list[Array]) -> tuple[list[Array], lis
 
 def _basis_rules(theta_l, theta_r, w_lower, w_upper, method: str, axis: int):
     """``(xi_l, xi_r)`` with the rule axis ``axis`` unrolled ("exact", "nie_tan")."""
-    arrays = jnp.broadcast_arrays(theta_l, theta_r, w_lower, w_upper)
-    axis = axis % arrays[0].ndim
-    tl, tr, lo, up = (unroll(a, axis) for a in arrays)
-    lo, up = _normalise_rules(lo, up)
+    shape = jnp.broadcast_shapes(*(jnp.shape(a) for a in (theta_l, theta_r, w_lower, w_upper)))
+    axis = axis % len(shape)
+    rest = shape[:axis] + shape[axis + 1 :]
+    # the strengths are scaled in their own shape, before they meet the consequents: rule
+    # bases that share a firing interval (the three of Eq. 29 per axis) share its scale
+    w_lower, w_upper = jnp.broadcast_arrays(w_lower, w_upper)
+    w_axis = axis - (len(shape) - w_lower.ndim)
+    if w_axis < 0 or w_lower.shape[w_axis] != shape[axis]:  # the rules broadcast too
+        w_lower, w_upper, w_axis = (
+            jnp.broadcast_to(w_lower, shape),
+            jnp.broadcast_to(w_upper, shape),
+            axis,
+        )
+    lo, up = _normalise_rules(unroll(w_lower, w_axis), unroll(w_upper, w_axis))
+    lo, up = ([jnp.broadcast_to(w, rest) for w in ws] for ws in (lo, up))
+    tl, tr = (unroll(jnp.broadcast_to(a, shape), axis) for a in (theta_l, theta_r))
     if method == "nie_tan":
         xi_l = xi_r = _divide_rules([a + b for a, b in zip(lo, up, strict=True)])
     else:

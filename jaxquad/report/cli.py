@@ -25,7 +25,7 @@ def add_parser(subparsers):
     r.add_argument("--seeds", type=int, help="number of seeds, from 0 (default 4096)")
     r.add_argument("--duration", type=float, help="seconds (default 80)")
     r.add_argument("--dtype", choices=["float32", "float64"], help="default float32")
-    r.add_argument("--chunk", type=int, help="seeds per chunk file (default 256)")
+    r.add_argument("--chunk", type=int, help="seeds per chunk file (default 512)")
     r.add_argument("--out", required=True, help="output directory (new or empty)")
     g = r.add_mutually_exclusive_group()
     g.add_argument("--resume", action="store_true", help="run only the chunks not yet in DIR")

@@ -62,8 +62,8 @@ class ReportConfig(_M):
     base: dict = {}
     seeds: PosInt | Seeds = 4096
     # seeds per chunk (one chunk file, the unit of --resume, and the lanes of one rollout):
-    # 256 measured best for 80-s reports on 2 host devices (docs/reports.md, "Measured")
-    chunk: PosInt = 256
+    # 512 measured best for 80-s reports on this 2-core CPU (docs/reports.md, "Measured")
+    chunk: PosInt = 512
     sim: Sim = Sim()
     family: dict[str, float | int | bool | list[float]] = {}
     report: Presentation = Presentation()
