@@ -46,8 +46,8 @@ from jaxquad.sim.batched import evaluate_pairs
 from jaxquad.sweep.run import chunk_path, read_chunk
 
 __all__ = [
-    "Plan", "plan", "workers", "run_chunks", "collect", "worst_lanes", "worst_program",
-    "worst_runs", "worst_seeds", "position_rms",
+    "Plan", "plan", "workers", "run_chunks", "collect", "worst_program", "worst_runs",
+    "worst_seeds", "position_rms",
 ]  # fmt: skip
 
 
@@ -212,20 +212,9 @@ def worst_seeds(res: dict, k: int) -> list[int]:
     return [int(res["seeds"][i]) for i in order[:k]]
 
 
-def worst_lanes(k: int) -> int:
-    """The lanes of the worst seeds' re-run: ``k`` rounded up to a multiple of 8.
-
-    A few lanes run slower than a whole vector of them: every kernel of the step is then
-    a scalar remainder loop. Measured (80-s PTCM re-run on this 2-core CPU, 10-s horizon):
-    3 lanes 67.7 us per step, 8 lanes 40.4 us, 16 lanes 36.4 us; lanes do not mix, so the
-    padded lanes (copies of the last seed) change nothing."""
-    return -(-k // 8) * 8
-
-
 def worst_program(cfg, base_cfg, name: str, k: int):
     """The compiled re-simulation of ``k`` seeds of controller ``name`` (see
-    :func:`worst_runs`): ``fn(seeds (worst_lanes(k),) int32, params, scenario) -> (metrics,
-    traj, d, m)``.
+    :func:`worst_runs`): ``fn(seeds (k,) int32, params, scenario) -> (metrics, traj, d, m)``.
 
     It depends on the seeds only through their count, so :func:`jaxquad.report.study.run`
     compiles it while the Monte Carlo's own programs compile, before the worst seeds are
@@ -246,7 +235,7 @@ def worst_program(cfg, base_cfg, name: str, k: int):
         d, mass = jax.vmap(realisation, (0, None, 0, None))(seeds, traj["t"], traj["X"], base)
         return m, traj, d, mass
 
-    return jax.jit(fn).lower(np.zeros(worst_lanes(k), np.int32), params, scenario).compile()
+    return jax.jit(fn).lower(np.zeros(k, np.int32), params, scenario).compile()
 
 
 def worst_runs(cfg, base_cfg, name: str, seeds: list[int], program=None) -> dict:
@@ -260,12 +249,9 @@ def worst_runs(cfg, base_cfg, name: str, seeds: list[int], program=None) -> dict
     if program is None:
         program = worst_program(cfg, base_cfg, name, len(seeds))
     _, params, scenario = jq.make(name, config=base_cfg)
-    k = len(seeds)
-    s = np.asarray([*seeds, *[seeds[-1]] * (worst_lanes(k) - k)], np.int32)
+    s = np.asarray(seeds, np.int32)
     m, traj, d, mass = jax.tree.map(np.asarray, program(s, params, scenario))
-    m, d, mass = jax.tree.map(lambda a: a[:k], (m, d, mass))  # the padding lanes dropped
-    t = traj["t"]  # (T,): one time axis for every lane
-    traj = {f: traj[f][:k] for f in ("X", "u", "e")}
+    t = traj["t"]
     return dict(
         seeds=list(seeds),
         t=t,

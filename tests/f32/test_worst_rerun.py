@@ -1,8 +1,6 @@
-"""The report's worst-seed re-run, in-process in float32 (the CLI's dtype): its 3 seeds run
-padded to one vector of 8 lanes (``montecarlo.worst_lanes``), and the padding must not show.
-The re-run's in-scan metrics equal the Monte Carlo chunk program's for the same seeds bit
-for bit (an independent program: other lanes, other recorded fields), and every output has
-3 rows."""
+"""The report's worst-seed re-run, in-process in float32 (the CLI's dtype): its in-scan
+metrics equal the Monte Carlo chunk program's for the same seeds bit for bit (an independent
+program: other lanes, other recorded fields), and every output has one row per seed."""
 
 import numpy as np
 
@@ -14,7 +12,6 @@ from jaxquad.report.config import load_report_config
 def test_worst_rerun_is_the_monte_carlo_of_its_seeds():
     cfg, base = load_report_config(None, {"controllers": ["cmtc"], "sim.duration": 0.4})
     seeds = [11, 5, 7]
-    assert montecarlo.worst_lanes(3) == 8 and montecarlo.worst_lanes(9) == 16
     runs = montecarlo.worst_runs(cfg, base, "cmtc", seeds)
     ctrl, params, scenario = jq.make("cmtc", config=base)
     fn = montecarlo._program(ctrl, cfg.disturbance_family(), cfg.sim_config(), ("e",))
@@ -26,5 +23,5 @@ def test_worst_rerun_is_the_monte_carlo_of_its_seeds():
     for k, v in runs["metrics"].items():
         assert v.shape[0] == 3, k
         np.testing.assert_array_equal(v, np.asarray(getattr(m, k))[seeds], err_msg=k)
-    # three different seeds: three different realisations, none a copy of the padding seed
+    # three different seeds: three different realisations
     assert len({float(r[-1, 0]) for r in runs["X"]}) == 3
