@@ -367,15 +367,21 @@ def test_compile_cache_location_follows_the_environment(monkeypatch, tmp_path):
 
 def test_a_second_run_loads_its_programs_from_the_cli_cache(tmp_path):
     """With no cache of the user's, the CLI keeps its programs in ``JAXQUAD_CACHE_DIR``: the
-    second run of a report compiles nothing new and gives the same report bit for bit."""
+    second run of a report compiles nothing new and gives the same report bit for bit. The
+    directory already holds an entry without an access-time file (as a process with no
+    size limit on the same directory writes them): JAX's eviction would fail on it and lose
+    every write, unless the CLI repairs it first (``main.repair_cache``)."""
     cfg = tmp_path / "cmtc.toml"
     cfg.write_text(TINY.replace('["ptcm", "cmtc"]', '["cmtc"]'))
     cache = tmp_path / "cache"
+    cache.mkdir()
+    (cache / "jit_other-0123-cache").write_bytes(b"an entry of another program")
     env = _env(JAXQUAD_CACHE_DIR=str(cache))
     env.pop("JAX_COMPILATION_CACHE_DIR", None)  # the suite's (conftest.py)
     _ok(_report("--config", cfg, "--out", tmp_path / "a", env=env))
     entries = sorted(f.name for f in cache.glob("*-cache"))
-    assert len(entries) >= 2  # the Monte Carlo and the worst-seed re-run at least
+    assert len(entries) >= 3  # the Monte Carlo and the worst-seed re-run at least, and ours
+    assert (cache / "jit_other-0123-atime").read_bytes() == bytes(8)  # the oldest: goes first
     _ok(_report("--config", cfg, "--out", tmp_path / "b", env=env))
     assert sorted(f.name for f in cache.glob("*-cache")) == entries
     assert _stable(tmp_path / "a") == _stable(tmp_path / "b")

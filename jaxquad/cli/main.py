@@ -166,6 +166,22 @@ def compile_cache_dir() -> Path | None:
     return Path(base) / "jaxquad" / "xla"
 
 
+def repair_cache(path: Path) -> None:
+    """Give every entry of the cache at ``path`` that lacks one an access-time file.
+
+    JAX's size-limited cache reads an ``<key>-atime`` file beside each ``<key>-cache`` entry
+    whenever it writes, and fails on an entry without one (written by a process that used
+    the same directory with no size limit): every later write is then lost, with a warning,
+    and every run compiles again. Such entries get the oldest time, so they go first."""
+    try:
+        for entry in path.glob("*-cache"):
+            atime = entry.with_name(entry.name.removesuffix("-cache") + "-atime")
+            if not atime.exists():
+                atime.write_bytes((0).to_bytes(8, "little"))
+    except OSError:
+        pass  # unreadable or read-only: JAX reports what it cannot do
+
+
 def _compile_cache() -> None:
     """Turn on JAX's persistent compilation cache (a second ``jaxquad report`` or ``sweep``
     of the same configuration loads its programs instead of compiling them: README,
@@ -177,6 +193,7 @@ def _compile_cache() -> None:
     path = compile_cache_dir()
     if path is None:
         return
+    repair_cache(path)
     os.environ["JAX_COMPILATION_CACHE_DIR"] = str(path)
     os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(CACHE_MAX_BYTES))
     if "jax" in sys.modules:  # it read its configuration at import: tell it now
