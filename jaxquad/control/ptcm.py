@@ -82,6 +82,7 @@ def ptcm(method: str = "exact", g_floor: float = 0.0) -> Controller:
         k = axis_sum(xi * st.theta_sm, 2)  # (3, 6)
         h_abs, s_abs = jnp.abs(h_reach(s, gains.N)), jnp.abs(s)
         regress = jnp.stack([h_abs, tr, s_abs])  # (3, 6): |h(s)|, t^r, |s| of Eq. 29
+        # stored once: each division of core.allocate would recompute its rows' sums
         u_sm = materialize(axis_sum(k * regress, 0))
         num = err.xdd_d + gains.lam * err.e_dot - approx.f_hat - u_sm
         alloc = core.allocate(design, adaptive, approx, num, X, st.cf, dt, g_floor)
