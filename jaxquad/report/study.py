@@ -125,20 +125,22 @@ def run(
         runs = {n: run_pool.submit(resimulate, n, programs[n], montecarlo.worst_seeds(r, k))
                 for n, r in results.items() if n in programs}  # fmt: skip
         images = figures(cfg, results)
+        # the statistics too, while the worst seeds still run (they do not need them)
+        params = {n: jq.make(n, config=base_cfg)[1] for n in results}
+        env = environment()
+        command = env.pop("command")
+        report = build.report_dict(cfg, base_cfg, results, params, env, {}, text)
         worst = {n: f.result() for n, f in runs.items()}
     finally:
         for pool in (compile_pool, run_pool):
             pool.shutdown(wait=False, cancel_futures=True)
     images.update(worst_figures(cfg, results, {n: w[0] for n, w in worst.items()}))
-    params = {n: jq.make(n, config=base_cfg)[1] for n in results}
-    env = environment()
     timing = dict(
-        command=env.pop("command"),
+        command=command,
         created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         **stats,
         worst_resim_s=max((w[1] for w in worst.values()), default=0.0),
     )
-    report = build.report_dict(cfg, base_cfg, results, params, env, timing, text)
     timing["report_s"] = time.perf_counter() - t1
     timing["total_s"] = time.perf_counter() - t0
     report["run"] = timing
