@@ -114,11 +114,11 @@ def worst_list(res: dict, k: int) -> list[dict]:
     return out
 
 
-def report_dict(cfg, base_cfg, results: dict, params: dict, env: dict, run: dict, text: str):
-    """The whole ``report.json``. ``results``: :func:`montecarlo.collect`; ``params``: the
-    controllers' params; ``env``: :func:`jaxquad.sweep.outputs.environment`; ``run``: what
-    differs between two runs of one report (timings, date; the rest is bit-identical);
-    ``text``: the resolved config TOML."""
+def report_dict(cfg, base_cfg, results: dict, params: dict, env: dict, text: str):
+    """``report.json`` but for its last key, ``run`` (what differs between two runs of one
+    report: timings, date; the rest is bit-identical), which the caller adds once the run is
+    over. ``results``: :func:`montecarlo.collect`; ``params``: the controllers' params;
+    ``env``: :func:`jaxquad.sweep.outputs.environment`; ``text``: the resolved config TOML."""
     sim = cfg.sim_config()
     family = cfg.disturbance_family()
     controllers = {}
@@ -163,5 +163,4 @@ def report_dict(cfg, base_cfg, results: dict, params: dict, env: dict, run: dict
         "gains": {name: _gains(p) for name, p in params.items()},
         "software": env,
         "controllers": controllers,
-        "run": run,
     }

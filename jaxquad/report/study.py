@@ -129,7 +129,7 @@ def run(
         params = {n: jq.make(n, config=base_cfg)[1] for n in results}
         env = environment()
         command = env.pop("command")
-        report = build.report_dict(cfg, base_cfg, results, params, env, {}, text)
+        report = build.report_dict(cfg, base_cfg, results, params, env, text)
         worst = {n: f.result() for n, f in runs.items()}
     finally:
         for pool in (compile_pool, run_pool):
