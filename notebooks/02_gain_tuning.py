@@ -12,27 +12,25 @@
 # ---
 
 # %% [markdown]
-# # 02 · Gain tuning: gradient descent through the closed loop
+# # 02 · Gain tuning: better tracking, no more chattering
 #
-# Table 2's gains were chosen by hand. Every rollout in jaxquad is a differentiable JAX
-# function, so the gains can be tuned by gradient descent *through* the simulation: the
-# loss is the tracking error over a family of disturbed scenarios, its gradient with
-# respect to the log-gains comes from `jax.value_and_grad` of the whole closed loop, and
-# optax takes the steps. Here we tune the sliding slopes λ and the adaptation rates γ of
-# PTCM (and λ, γ_f and the super-twisting gains of CMTC), look at the loss and the gains
-# along the way, and compare tuned and Table 2 gains on seeds the tuner never saw.
+# Table 2's gains were chosen by hand. Here we tune the sliding slopes λ and the
+# adaptation rates γ of PTCM (and λ, γ_f and the super-twisting gains α, β of CMTC) as an
+# engineer would state the problem: track better over a family of disturbed scenarios,
+# without more input chattering than Table 2 and without ever diverging. Both controllers
+# get the same strategy (CMA-ES) and the same budget; we look at what the search
+# validated, at the tuned gains, and at tuned vs Table 2 gains on seeds no decision used.
 #
 # `jaxquad.tune.tune(cfg)` is the whole workflow of `jaxquad tune CONFIG.toml --out DIR`
-# (docs/tuning.md); with no `out` it writes nothing and returns everything.
+# (docs/tuning.md); with no output directory it writes nothing and returns everything.
 #
-# **Size knob.** `JAXQUAD_FAST=1` (the test suite) runs a few iterations on 0.3-s rollouts
-# with a handful of seeds (for PTCM the suite's own `sweeps/tune_smoke.toml`, whose
-# compiled programs the suite shares): it checks that the notebook runs, the numbers mean
-# nothing. The
-# full size (a 63-set random search with per-channel composition, then 8 Adam iterations
-# of 2 starts on 10-s training rollouts, each with a per-channel line search; 32 held-out
-# seeds of 80 s) takes several minutes per controller on a 2-core machine, a good part of
-# it compiling the gradient of the closed loop once.
+# **Size knob.** `JAXQUAD_FAST=1` (the test suite) runs 8 small CMA-ES generations on
+# 0.4-s rollouts with a handful of seeds (for PTCM the suite's own
+# `sweeps/tune_smoke.toml`, whose compiled programs the suite shares): it checks that the
+# notebook runs, the numbers mean nothing. The full size is the problem of
+# `sweeps/tune_lambda_gamma.toml` / `sweeps/tune_cmtc.toml` (20-s training rollouts,
+# validation and 64 test seeds over 80 s) on a 5-minute budget per controller instead of
+# 10, compilation and the test evaluation included.
 #
 # Everything is float32 (the tuner's default): no global JAX setting is changed.
 
@@ -41,7 +39,6 @@ import os
 
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.ticker import NullFormatter
 
 import jaxquad as jq
 import jaxquad.tune as jt
@@ -51,242 +48,337 @@ FAST = os.environ.get("JAXQUAD_FAST") == "1"
 # %% [markdown]
 # ## The tuning problem
 #
-# A configuration is a plain dictionary (the same keys as a `jaxquad tune` TOML file,
-# docs/tuning.md):
+# For a gain set, each draw s (a seed of the disturbance family: gusts, turbulence, mass
+# and inertia variations, possibly with the amplitudes scaled up) gives the position mean
+# square `e_s = ms_z + ms_x + ms_y` over a window of the rollout. The problem
+# (`[objective]`) is
 #
-# * `variables`: the gain fields to tune, all six axes or a list of them. Decision
-#   variables are the log-gains, so gains stay positive.
-# * `starts`: several starts are tuned at once, start 0 from Table 2, the others from
-#   randomly perturbed gains (`init = "perturb"`) or from the best sets of a random search
-#   (`init = "random"`, the full-size setting: gradient steps alone move slowly on this
-#   landscape, random search finds good basins, the gradient refines them), each with its
-#   own learning rate; each iteration is one compiled `value_and_grad` over starts x seeds.
-# * `optimizer.line_search`: the Adam update is tried at several multipliers (forward
-#   only, same seeds) and, with `per_channel`, each input channel's gains move by the
-#   multiplier best for that channel's part of the loss.
-# * `train`: each iteration draws fresh seeds of the disturbance family (gusts,
-#   turbulence, mass and inertia variations) and rolls out `duration` seconds; the loss is
-#   the weighted mean-square error over `window` plus a chattering penalty (`rho_tv`: the
-#   chattering index of u2..u4 above Table 2's on the same seeds, `tv_relative`) and a
-#   smooth divergence penalty (`rho_d`).
-# * `validation`: every few iterations each start is scored on fixed validation seeds;
-#   the best validated iterate is the result.
-# * `heldout`: tuned and starting gains are then compared on other seeds, over the full
-#   80-s horizon.
+# * **minimise** a risk of the `e_s` (`risk = "mean"`, or `"cvar"` / `"quantile"`),
+# * **subject to** the seed-mean chattering index (TV / s) of u2..u4 at most
+#   `(1 + tolerance)` x Table 2's on the same draws (2 %), no stressed draw above
+#   `max_seed_ratio` (3x) Table 2's index seed by seed, and no divergence.
+#
+# Feasibility comes first (every feasible set ranks before every infeasible one), so no
+# penalty weight has to be tuned. The decision variables are the log-gains of the chosen
+# entries (`variables`), so gains stay positive.
+#
+# **Splits.** Every generation trains on *fresh* draws (`train.seeds`, every other one
+# stressed x1.2). Every `validation.every` generations the strategy's favourite and the
+# generation's best feasible set are scored on *fixed* validation seeds over the full 80 s
+# (nominal and x1.2). The feasible validated sets, best first, then go through a
+# robustness screen on more validation seeds at x1.2 (`validation.screen_seeds`: no
+# divergence, no per-seed chattering ratio above `max_seed_ratio`); the first that passes
+# is the result (Table 2 if none does). The test seeds (`heldout`, nominal, x1.2 and x1.5)
+# are evaluated only after the pick and never enter a decision.
+#
+# **Methods** (`method`): `"cmaes"` (the default), `"gradient"` (optax steps on an
+# augmented Lagrangian, through the differentiable closed loop), `"random"` (Sobol points in
+# a box around Table 2) and `"hybrid"` (CMA-ES, then the gradient refines). The budget is
+# wall clock (`"5m"`) or a number of generations (`"8g"`, the same result on every machine).
 
 # %%
-if FAST:
-    size = dict(
-        starts={"count": 2, "perturb": [0.5, 2.0], "learning_rates": [0.05, 0.1]},
-        optimizer={"iterations": 3, "learning_rate": 0.05, "checkpoint_every": 100},
-        train={"duration": 0.3, "window": [0.1, 0.3], "seeds": 2, "remat_block": 0},
-        validation={"seeds": 2, "every": 2},
-        heldout={"seeds": 4, "duration": 0.5, "window": [0.2, 0.5], "chunk": 4},
-    )
-else:  # the recipe of sweeps/tune_lambda_gamma.toml on a smaller budget (10-s rollouts)
-    size = dict(
-        starts={"count": 2, "table2": False, "init": "random"},
-        random={"samples": 63, "box": [0.25, 4.0], "chunk": 16, "compose": True},
-        optimizer={
-            "iterations": 8,
-            "learning_rate": 0.05,
-            "line_search": [0.0, 0.5, 1.0, 2.0, 4.0],
-            "per_channel": True,
-        },
-        train={"duration": 10.0, "window": [5.0, 10.0], "seeds": 8},
-        validation={"seeds": 8, "every": 4},
-        heldout={"seeds": 32, "duration": 80.0, "window": [10.0, 80.0], "chunk": 16},
-    )
-common = dict(
-    dtype="float32",
-    seed=0,
-    loss={
-        "q": [1.0, 0.1, 0.1, 0.1, 1.0, 1.0],
-        "rho_tv": [0.0, 5e-2, 5e-2, 5e-2],
-        "tv_free": [0.0, 1.0, 1.0, 1.0],
-        "tv_relative": True,
-        "rho_d": 1.0,
-    },
-    **size,
-)
-ptcm_cfg = jt.parse_tune_config(
-    dict(
-        controller="ptcm",
-        variables={f: "all" for f in ("lam", "gamma_f", "gamma_eta", "gamma_alpha", "gamma_mu")},
-        bounds={"lam": [0.5, 500.0]},
-        **common,
-    )
-)
+BUDGET = "5m"
 if FAST:  # the smoke configuration of the test suite (lam and three gamma_mu): seconds
     ptcm_cfg = jt.load_tune_config("../sweeps/tune_smoke.toml")
-cmtc_cfg = jt.parse_tune_config(
-    dict(
-        controller="cmtc",
-        variables={"lam": "all", "gamma_f": "all", "alpha": "all", "beta": "all"},
-        bounds={"lam": [0.5, 500.0]},
-        **common,
+    smoke_cmtc = {"controller": "cmtc", "variables": {"lam": "all"}}
+    cmtc_cfg = jt.load_tune_config("../sweeps/tune_smoke.toml", smoke_cmtc)
+else:  # the recipes of sweeps/, with the same shorter budget for both controllers
+    ptcm_cfg = jt.load_tune_config("../sweeps/tune_lambda_gamma.toml", {"budget": BUDGET})
+    cmtc_cfg = jt.load_tune_config("../sweeps/tune_cmtc.toml", {"budget": BUDGET})
+
+configs = {"ptcm": ptcm_cfg, "cmtc": cmtc_cfg}
+for name, cfg in configs.items():
+    n = sum(6 if axes == "all" else len(axes) for axes in cfg.variables.values())
+    print(
+        f"{name.upper()}: {n} log-gains ({', '.join(cfg.variables)}), {cfg.method}, budget "
+        f"{cfg.budget}; {cfg.train.seeds} draws x {cfg.train.duration:g} s per generation, "
+        f"validation {cfg.validation.seeds} seeds x {cfg.validation.duration:g} s every "
+        f"{cfg.validation.every}, test {cfg.heldout.seeds} seeds"
     )
-)
-print(f"PTCM: {len(jt.gain_space(ptcm_cfg, jq.ptcm_gains()).names)} log-gains")
 
 # %% [markdown]
 # ## Tune
 #
-# `progress(iteration, n, loss, validation loss)` is called once per iteration.
+# `progress(generation, total, info)` is called once per generation (`total` is `None`
+# with a wall-clock budget; `info` holds the best validated position RMS so far, the
+# seconds left and the number of feasible sets in the generation's population).
 
 
 # %%
-def progress(it, n, loss, val):
-    if it == 0 or (it + 1) % 5 == 0 or it + 1 == n:
-        print(f"  iteration {it + 1}/{n}: training loss {loss:.4g}, validation {val:.4g}")
+def progress(gen, total, info):
+    if gen == 1 or gen % 10 == 0 or gen == total:
+        left = "" if info["left"] is None else f", {max(0.0, info['left']):.0f} s left"
+        print(
+            f"  generation {gen}: {info['feasible']} feasible in the population, best "
+            f"validated position RMS {1e3 * info['val']:.3f} mm{left}"
+        )
 
 
 outcomes = {}
-for name, cfg in (("ptcm", ptcm_cfg), ("cmtc", cmtc_cfg)):
+for name, cfg in configs.items():
     print(name.upper())
-    outcomes[name] = jt.tune(cfg, progress=progress)
-    secs = dict(outcomes[name].result.timings)
-    print(f"  compile {secs[-1]:.0f} s, held-out {outcomes[name].heldout['seconds']:.0f} s")
+    out = outcomes[name] = jt.tune(cfg, progress=progress)
+    r = out.result
+    if r.picked >= 0:
+        v = r.validated[r.picked]
+        pick = f"picked generation {v['generation']} ({v['source']})"
+    else:
+        pick = "no validated set was feasible and passed the screen: Table 2"
+    secs = ", ".join(f"{k} {t:.0f} s" for k, t in r.timings.items() if k != "per_validation")
+    print(f"  {r.generations} generations ({r.stopped}), {len(r.validated)} validated, {pick}")
+    print(f"  {secs}")
 
 # %% [markdown]
-# ## Loss curve and gain trajectories
+# ## What the search validated
 #
-# `result.columns` / `result.rows` are the history (`history.csv` of the command line):
-# per iteration, the loss terms of the best start on that iteration's training seeds, the
-# validation loss, and the gains of that start. The right panel shows each gain relative to
-# Table 2 (a jump: another start became the best on validation).
+# `result.validated` has one entry per validated set (`validation.csv` of the command
+# line): its generation, its source (the strategy's favourite or the generation's best),
+# the validation position RMS, the seed-mean chattering ratio to Table 2 per input, whether
+# it is feasible and, if not, which limit failed by how much (`fails`), and for the sets
+# that reached the robustness screen its verdict (`screen`). Filled markers are feasible,
+# open ones fail a limit, a black cross failed the screen; the star is the pick. Right:
+# the ratios of the constrained inputs against their limit.
+
 
 # %%
-fig, axes = plt.subplots(2, 2, figsize=(12, 7))
+def readable_scale(ax, values, which="y"):
+    """Log scale only where the finite positive values span a decade or more; otherwise
+    linear, so that every tick keeps its label."""
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size and v.max() / v.min() >= 10:
+        getattr(ax, f"set_{which}scale")("log")
+
+
+fig, axes = plt.subplots(2, 2, figsize=(12, 7.5))
 for row, (name, out) in zip(axes, outcomes.items(), strict=True):
-    col = {c: i for i, c in enumerate(out.result.columns)}
-    h = out.result.rows
-    it = h[:, col["iteration"]]
-    for term in ("total", "position", "attitude", "chatter", "val_total"):
-        y = h[:, col[term]]
-        if np.any(y > 0):
-            lw = 2 if "total" in term else 1
-            row[0].semilogy(it, np.where(y > 0, y, np.nan), lw=lw, marker=".", label=term)
-    row[0].set(xlabel="iteration", ylabel="loss", title=f"{name.upper()}: loss (best start)")
-    row[0].legend(fontsize=8)
-    fields = list(dict.fromkeys(n.rsplit("_", 1)[0] for n in out.problem.space.names))
-    for k, field in enumerate(fields):  # one colour per gain field, one line per axis
-        for j, g in enumerate(n for n in out.problem.space.names if n.rsplit("_", 1)[0] == field):
-            y = h[:, col[g]] / float(getattr(out.base, field)[jq.AXES.index(g.rsplit("_", 1)[1])])
-            row[1].plot(it, y, color=f"C{k}", lw=1, label=field if j == 0 else None)
-    row[1].set_yscale("log")
-    row[1].set(xlabel="iteration", ylabel="gain / Table 2")
-    row[1].set_title(f"{name.upper()}: the tuned gains (one line per axis)")
-    row[1].legend(fontsize=8)
+    cfg, r = configs[name], out.result
+    val = r.validated
+    gen = np.array([v["generation"] for v in val])
+    rms = 1e3 * np.array([v["rms"] for v in val])
+    ok = np.array([v["feasible"] for v in val], bool)
+    fav = np.array([v["source"] == "favourite" for v in val], bool)
+    for src, marker in (("favourite", "o"), ("best of generation", "s")):
+        for sel, fill, color, what in ((ok, None, "C0", "feasible"), (~ok, "none", "C3", "fails")):
+            sel = sel & (fav if src == "favourite" else ~fav)
+            if sel.any():
+                row[0].plot(
+                    gen[sel], rms[sel], marker, mfc=fill, color=color, label=f"{src}, {what}"
+                )
+    screened_out = np.array([not v.get("screen", {}).get("passed", True) for v in val], bool)
+    if screened_out.any():
+        row[0].plot(gen[screened_out], rms[screened_out], "kx", ms=9, label="failed the screen")
+    if r.picked >= 0:
+        row[0].plot(gen[r.picked], rms[r.picked], "*", ms=14, color="gold", mec="k", label="pick")
+    readable_scale(row[0], rms)
+    row[0].set(
+        xlabel="generation",
+        ylabel="validation position RMS, nominal (mm)",
+        title=f"{name.upper()}: validated sets",
+    )
+    row[0].legend(fontsize=7)
+    limit = 1 + cfg.objective.tolerance
+    ratios = []
+    for u in cfg.objective.constrained:
+        j = int(u[1]) - 1
+        ratio = np.array([v[f"ratio_u{j + 1}"] for v in val])
+        ratios.append(ratio)
+        row[1].plot(gen[ok], ratio[ok], "o", color=f"C{j}", label=u)
+        row[1].plot(gen[~ok], ratio[~ok], "o", mfc="none", color=f"C{j}")
+    row[1].axhline(limit, color="k", ls="--", lw=1, label=f"limit {limit:g}")
+    readable_scale(row[1], np.concatenate([*ratios, [limit]]))
+    row[1].set(
+        xlabel="generation",
+        ylabel="chattering index / Table 2's (seed mean)",
+        title=f"{name.upper()}: validation chattering (open: a limit fails)",
+    )
+    row[1].legend(fontsize=7, ncol=2)
 for ax in axes.flat:
     ax.grid(alpha=0.3)
     ax.xaxis.set_major_locator(plt.MaxNLocator(integer=True))
 fig.tight_layout()
+for name, out in outcomes.items():
+    val = out.result.validated
+    fails = [v["fails"] for v in val if not v["feasible"]]
+    print(f"{name.upper()}: {len(fails)} of {len(val)} validated sets infeasible")
+    for f in fails[:3]:
+        print(f"  e.g. {f}")
+    for v in val:
+        if "screen" in v:
+            sc = v["screen"]
+            worst = max(sc["worst"][j] for j in configs[name].constrained_inputs)
+            print(
+                f"  screen, generation {v['generation']} ({v['source']}): "
+                f"{'passed' if sc['passed'] else 'failed'}, {sc['diverged']} diverged, "
+                f"worst per-seed chattering ratio {worst:.2f}"
+            )
 
 # %% [markdown]
-# The result: the best validated iterate, as ratios to Table 2 per field and axis
-# (`gains` and `base` are the controller's gain NamedTuples; `jaxquad tune --out DIR`
-# writes them as `gains.toml`, which `jaxquad simulate --config` and the sweeps accept).
+# `result.history` has one entry per generation (`history.csv`): on that generation's
+# fresh training draws, the number of feasible sets in the population, the best feasible
+# position RMS, and the strategy's own numbers (CMA-ES: its step size σ in log-gain units).
+# Training draws change every generation, so the curve is noisy; decisions are made on
+# validation.
 
 # %%
-fig, axes = plt.subplots(1, 2, figsize=(12, 3.2))
-for ax, (name, out) in zip(axes, outcomes.items(), strict=True):
-    fields = list(dict.fromkeys(n.rsplit("_", 1)[0] for n in out.problem.space.names))
-    ratio = np.array([np.asarray(getattr(out.gains, f)) / getattr(out.base, f) for f in fields])
-    im = ax.imshow(np.log2(ratio), cmap="coolwarm", vmin=-2, vmax=2, aspect="auto")
-    for (i, j), r in np.ndenumerate(ratio):
-        ax.text(j, i, f"{r:.2g}", ha="center", va="center", fontsize=8)
-    ax.set_xticks(range(6), jq.AXES)
-    ax.set_yticks(range(len(fields)), fields)
-    ax.set_title(f"{name.upper()}: tuned / Table 2")
-cbar = fig.colorbar(im, ax=axes, label="log2(tuned / Table 2)")
+fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+for name, out in outcomes.items():
+    h = out.result.history
+    g = np.array([x["generation"] for x in h]) + 1
+    axes[0].plot(g, [x["feasible"] for x in h], ".-", label=name.upper())
+    axes[1].plot(g, [1e3 * x["best_rms"] for x in h], ".-", label=name.upper())
+    if h and "sigma" in h[0]:
+        axes[2].plot(g, [x["sigma"] for x in h], ".-", label=name.upper())
+axes[0].set(xlabel="generation", ylabel="feasible sets in the population")
+axes[1].set(xlabel="generation", ylabel="best feasible position RMS, training (mm)")
+axes[2].set(xlabel="generation", ylabel="CMA-ES step size σ (log-gain)")
+readable_scale(axes[1], [1e3 * x["best_rms"] for o in outcomes.values() for x in o.result.history])
+for ax in axes:
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.xaxis.set_major_locator(plt.MaxNLocator(integer=True))
+fig.suptitle("training draws, per generation")
+fig.tight_layout()
 
 # %% [markdown]
-# ## Tuned vs Table 2 on held-out seeds
+# ## The tuned gains
+#
+# `gains` and `base` are the controller's gain NamedTuples (`jaxquad tune --out DIR`
+# writes the tuned ones as `gains.toml`, which `jaxquad simulate --config` and the sweeps
+# accept). Below, tuned / Table 2 per gain field and axis; grey entries were not tuned.
+
+# %%
+fig, axes = plt.subplots(1, 2, figsize=(12, 3.6), layout="constrained")
+for ax, (name, out) in zip(axes, outcomes.items(), strict=True):
+    entries = out.problem.space.entries
+    fields = list(dict.fromkeys(f for f, _ in entries))
+    ratio = np.full((len(fields), 6), np.nan)
+    for f, i in entries:
+        ratio[fields.index(f), i] = float(getattr(out.gains, f)[i]) / float(getattr(out.base, f)[i])
+    lr = np.log2(ratio)
+    lim = max(1.0, float(np.ceil(np.nanmax(np.abs(lr)))))
+    cmap = plt.colormaps["coolwarm"]
+    cmap.set_bad("0.85")
+    im = ax.imshow(np.ma.masked_invalid(lr), cmap=cmap, vmin=-lim, vmax=lim, aspect="auto")
+    for (i, j), x in np.ndenumerate(ratio):
+        ax.text(j, i, "-" if np.isnan(x) else f"{x:.2g}", ha="center", va="center", fontsize=8)
+    ax.set_xticks(range(6), jq.AXES)
+    ax.set_yticks(range(len(fields)), fields)
+    ax.set(xlabel="axis", ylabel="gain field", title=f"{name.upper()}: tuned / Table 2")
+    fig.colorbar(im, ax=ax, label="log2(tuned / Table 2)")
+
+# %% [markdown]
+# ## Tuned vs Table 2 on the test seeds
 #
 # `heldout` is the summary (`heldout.json`): the tracking improvement
-# `1 - RMS_tuned / RMS_table2` of the position RMS with a paired-bootstrap confidence
-# interval; `heldout_metrics` holds the per-seed metrics `(2, seeds, windows, ...)` of the
-# tuned (index 0) and Table 2 (index 1) gains. Each dot below is one held-out seed: below
-# the diagonal the tuned gains track better.
+# `1 - RMS_tuned / RMS_table2` of the position RMS (over the seeds) with a paired-bootstrap
+# confidence interval, the chattering ratios (seed means, tuned / Table 2) and the
+# diverged counts, nominal at the top level and per stress scale under `stressed`.
+# `heldout_metrics` holds the per-seed metrics behind it, `{scale: (tuned, table2)}`. Each
+# dot below is one test seed: below the diagonal the tuned gains track better.
 
 
 # %%
 def position_rms(m):
-    """Per-seed position RMS (2, S) over the held-out tracking window (the last one)."""
-    ms = m["ms"][:, :, -1]
-    return np.sqrt(ms[..., 0] + ms[..., 4] + ms[..., 5])  # axes z, x, y of jq.AXES
+    """Per-seed position RMS (S,) in mm over the test window (axes z, x, y of jq.AXES)."""
+    return 1e3 * np.sqrt(m["ms"][:, 0][:, [0, 4, 5]].sum(-1))
 
 
-fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
-for ax, (name, out) in zip(axes[:2], outcomes.items(), strict=True):
-    pos = 1e3 * position_rms(out.heldout_metrics)
-    lim = [0.95 * pos.min(), 1.05 * pos.max()]
-    ax.plot(pos[1], pos[0], "o", ms=4)
-    ax.plot(lim, lim, "k--", lw=0.8)
-    ax.set(xlim=lim, ylim=lim, aspect="equal")
-    ti, ci = out.heldout["tracking_improvement"], out.heldout["tracking_improvement_ci"]
-    ax.set(
-        xlabel="Table 2: position RMS (mm)",
-        ylabel="tuned: position RMS (mm)",
-        title=f"{name.upper()}: improvement {ti:.1%} [{ci[0]:.1%}, {ci[1]:.1%}]",
-    )
-    ax.title.set_fontsize(10)
-    ax.grid(alpha=0.3)
-x = np.arange(4)
-for k, (name, out) in enumerate(outcomes.items()):
-    ratio = [out.heldout["chattering_ratio"][f"u{i + 1}"] for i in range(4)]
-    axes[2].bar(x + 0.4 * k - 0.2, ratio, 0.4, label=name.upper())
-axes[2].axhline(1.0, color="k", lw=0.8)
-axes[2].set_xticks(x, [f"u{i + 1}" for i in range(4)])
-axes[2].set(ylabel="chattering: tuned / Table 2", title="input chattering (held-out mean)")
-axes[2].legend()
+def section(out, scale):
+    """The heldout.json section of one amplitude scale."""
+    return out.heldout if scale == 1.0 else out.heldout["stressed"][f"x{scale:g}"]
+
+
+scales = list(outcomes["ptcm"].heldout_metrics)
+fig, axes = plt.subplots(2, len(scales), figsize=(4.6 * len(scales), 8.6), squeeze=False)
+for row, (name, out) in zip(axes, outcomes.items(), strict=True):
+    for ax, s in zip(row, scales, strict=True):
+        pair = out.heldout_metrics[s]
+        tuned, base = (position_rms(m) for m in pair)
+        bad = pair[0]["diverged"].astype(bool) | pair[1]["diverged"].astype(bool)
+        bad |= ~np.isfinite(tuned) | ~np.isfinite(base)
+        both = np.concatenate([tuned[~bad], base[~bad]]) if (~bad).any() else np.ones(1)
+        lim = [0.95 * both.min(), 1.05 * both.max()]
+        ax.plot(base[~bad], tuned[~bad], "o", ms=4, label="test seed")
+        if bad.any():  # shown at the edge of the axes
+            ax.plot(
+                np.clip(np.nan_to_num(base[bad], posinf=lim[1]), *lim),
+                np.clip(np.nan_to_num(tuned[bad], posinf=lim[1]), *lim),
+                "x", color="C3", label=f"{int(bad.sum())} diverged (either), clipped",
+            )  # fmt: skip
+            ax.legend(fontsize=7)
+        ax.plot(lim, lim, "k--", lw=0.8)
+        readable_scale(ax, lim, "x")
+        readable_scale(ax, lim, "y")
+        ax.set(xlim=lim, ylim=lim)
+        ax.set_aspect("equal", adjustable="box")
+        sec = section(out, s)
+        ti, ci = sec["tracking_improvement"], sec["tracking_improvement_ci"]
+        ax.set(
+            xlabel="Table 2: position RMS (mm)",
+            ylabel="tuned: position RMS (mm)",
+            title=f"{name.upper()}, amplitudes x{s:g}: {ti:.1%} [{ci[0]:.1%}, {ci[1]:.1%}]",
+        )
+        ax.title.set_fontsize(10)
+        ax.grid(alpha=0.3)
 fig.tight_layout()
+
+head = ("", "improvement [CI]", "RMS tuned/T2 (mm)", "chattering u1..u4", "diverged tuned/T2")
+print(f"{head[0]:14} {head[1]:^26} {head[2]:^17}  {head[3]:^23}  {head[4]}")
 for name, out in outcomes.items():
-    print(name, "diverged on held-out seeds:", out.heldout["diverged"])
+    for s in scales:
+        sec = section(out, s)
+        ti, ci = sec["tracking_improvement"], sec["tracking_improvement_ci"]
+        pr, dv = sec["position_rms"], sec["diverged"]
+        ch = " ".join(f"{sec['chattering_ratio'][f'u{j + 1}']:.3f}" for j in range(4))
+        print(
+            f"{name.upper():5} {'nominal' if s == 1.0 else f'x{s:g}':8} "
+            f"{ti:>7.1%} [{ci[0]:>7.1%}, {ci[1]:>7.1%}] "
+            f"{1e3 * pr['tuned']:>8.3f}/{1e3 * pr['table2']:<8.3f}  {ch}  "
+            f"{dv['tuned']}/{dv['table2']}"
+        )
 
 # %% [markdown]
 # ## Tuned PTCM vs tuned CMTC
 #
-# Both tunings used the same budget and the same held-out seeds, so the four variants can
-# be compared seed by seed: the empirical distribution (ECDF) of the position RMS over the
-# held-out seeds.
+# Both tunings had the same strategy, the same budget and the same test seeds, so the four
+# variants can be compared seed by seed: the empirical distribution (ECDF) of the nominal
+# position RMS over the test seeds.
 
 # %%
 fig, ax = plt.subplots(figsize=(7, 4))
+values = []
 for name, out in outcomes.items():
-    pos = 1e3 * position_rms(out.heldout_metrics)
-    for g, (label, ls) in enumerate((("tuned", "-"), ("Table 2", ":"))):
-        v = np.sort(pos[g])
-        ax.step(
-            v, np.arange(1, len(v) + 1) / len(v), ls, where="post", label=f"{name.upper()} {label}"
-        )
+    styles = (("tuned", "-"), ("Table 2", ":"))
+    for m, (label, ls) in zip(out.heldout_metrics[1.0], styles, strict=True):
+        v = np.sort(position_rms(m))
+        v = v[np.isfinite(v)]
+        values.append(v)
+        frac = np.arange(len(v) + 1) / len(v)  # the ECDF from 0 to 1
+        ax.step(np.r_[v[0], v], frac, ls, where="post", label=f"{name.upper()} {label}")
+readable_scale(ax, np.concatenate(values), "x")
 t0, t1 = outcomes["ptcm"].heldout["window"]
-ax.set_xscale("log")
-ax.xaxis.set_minor_formatter(NullFormatter())
 ax.set(
     xlabel=f"position RMS over [{t0:g}, {t1:g}] s (mm)",
-    ylabel="fraction of seeds",
-    title="held-out seeds: ECDF of the position RMS",
+    ylabel="fraction of test seeds",
+    title="test seeds, nominal: ECDF of the position RMS",
 )
 ax.grid(alpha=0.3, which="both")
 ax.legend()
 fig.tight_layout()
 
 # %% [markdown]
-# Reading the result: the tuner buys tracking with input activity unless the loss says
-# otherwise (`rho_c` on squared input increments, `rho_tv` / `tv_free` on the chattering
-# index itself, a soft constraint). The full recipe, `sweeps/tune_lambda_gamma.toml`
-# (a 2 x 191-set composed random search, then 10 line-searched Adam iterations on 20-s
-# rollouts, validation on 80 s, 64 held-out seeds), and what it gives against a random
-# search of the same wall time are in docs/tuning.md, "Measured". Tuning is no guarantee,
-# which is why the result is the best *validated* iterate and the held-out seeds are
-# separate.
+# Reading the result: the constraints are what keep the tuner honest, since better
+# tracking is easy to buy with more input activity. A set that fails a limit on validation
+# is never picked, whatever its RMS, and `fails` says which limit it broke. The improvement
+# is a measurement on test seeds with its interval, not a guarantee; the stressed sections
+# (x1.2, x1.5) show whether it holds beyond the training amplitudes.
 #
-# From the command line, the same with checkpoints, resume and all the outputs:
+# From the command line, the same with checkpoints, `--resume` and all the outputs
+# (`gains.toml`, `history.csv`, `validation.csv`, `heldout.json`, figures):
 #
 # ```sh
-# jaxquad tune sweeps/tune_lambda_gamma.toml --out out/tune_lg     # PTCM
-# jaxquad tune sweeps/tune_cmtc.toml --out out/tune_cmtc           # CMTC
-# jaxquad simulate --config out/tune_lg/gains.toml --out out/paper_tuned
+# jaxquad tune --controller ptcm --out out/tune_ptcm --budget 10m   # the default problem
+# jaxquad tune sweeps/tune_cmtc.toml --out out/tune_cmtc            # CMTC, same problem
+# jaxquad simulate --config out/tune_ptcm/gains.toml --out out/paper_tuned
 # ```

@@ -1,60 +1,51 @@
-"""``jaxquad tune``: the smoke run through the CLI, gradient vs central differences, no NaN
-gradient from a diverging start, bit-identical ``--resume`` after ``kill -9``, bad configs.
+"""``jaxquad tune``: the smoke run through the CLI, bit-identical ``--resume`` after ``kill
+-9``, bad configs; the objective, the risk measures and the augmented Lagrangian by hand;
+the strategies on closed-form constrained problems; the driver's pick on a synthetic
+problem; the test summary recomputed from the per-seed file; the closed-loop gradient of
+the Lagrangian against central differences.
 
 The runs, in-process and subprocess, share the suite's persistent JAX compilation cache
-(``JAXQUAD_TEST_JAX_CACHE``, conftest.py): the closed-loop gradient (~1-2 min on 2
-cores) compiles once per run of the suite.
+(``JAXQUAD_TEST_JAX_CACHE``, conftest.py).
 """
 
+import csv
+import json
 import os
+import pickle
 import signal
 import subprocess
 import sys
 import time
 import tomllib
 from pathlib import Path
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import pytest
 
 import jaxquad as jq
 from jaxquad.cli import main
-from jaxquad.tune import make_problem, objective, parse_tune_config
+from jaxquad.tune import objective, parse_tune_config, strategies
+from jaxquad.tune.heldout import SEED_COLUMNS
+from jaxquad.tune.study import run_study, train_draws, validation_draws
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "sweeps" / "tune_smoke.toml"
+TUNE_EXAMPLES = sorted((ROOT / "sweeps").glob("tune_*.toml"))
 
 
-def _env():
+def _env(**extra):
     env = dict(os.environ)  # with the suite's compilation cache (conftest.py)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env.update(extra)
     return env
 
 
-def _tune(*args, **kw):
+def _tune(*args, env=None, **kw):
     cmd = [sys.executable, "-m", "jaxquad.cli", "tune", *map(str, args), "--quiet"]
-    return subprocess.Popen(cmd, env=_env(), cwd=ROOT, **kw)
-
-
-def _variant(tmp_path, name, **changes) -> Path:
-    """The smoke config with top-level sections updated (``optimizer={"iterations": 9}``)."""
-    data = tomllib.loads(SMOKE.read_text())
-    for sec, vals in changes.items():  # merge into a section; "variables" is replaced
-        merge = isinstance(vals, dict) and sec != "variables"
-        data[sec] = {**data.get(sec, {}), **vals} if merge else vals
-    lines = []
-    for k, v in data.items():
-        if not isinstance(v, dict):
-            lines.append(f"{k} = {_toml(v)}")
-    for k, v in data.items():
-        if isinstance(v, dict):
-            lines += [f"[{k}]", *(f"{kk} = {_toml(vv)}" for kk, vv in v.items())]
-    path = tmp_path / name
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return subprocess.Popen(cmd, env=env or _env(), cwd=ROOT, **kw)
 
 
 def _toml(v):
@@ -64,15 +55,33 @@ def _toml(v):
         return str(v).lower()
     if isinstance(v, list):
         return "[" + ", ".join(_toml(x) for x in v) + "]"
-    if isinstance(v, dict):  # an inline table
+    if isinstance(v, dict):
         return "{" + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + "}"
     return repr(v)
 
 
+def _variant(tmp_path, name, **changes) -> Path:
+    """The smoke config with sections merged (``train={"seeds": 0}``) or keys replaced."""
+    data = tomllib.loads(SMOKE.read_text())
+    for sec, vals in changes.items():
+        merge = isinstance(vals, dict) and sec not in ("variables", "bounds", "family")
+        data[sec] = {**data.get(sec, {}), **vals} if merge else vals
+    lines = [f"{k} = {_toml(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    for k, v in data.items():
+        if isinstance(v, dict):
+            lines += [f"[{k}]", *(f"{kk} = {_toml(vv)}" for kk, vv in v.items())]
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _no_nan(c):
+    raise AssertionError(f"not strict JSON: {c}")
+
+
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
-    """``(out, stdout)`` of ``jaxquad tune sweeps/tune_smoke.toml``, uninterrupted: the smoke
-    test reads it and the kill/resume test compares against it."""
+    """``(out, stdout)`` of ``jaxquad tune sweeps/tune_smoke.toml``, uninterrupted."""
     out = tmp_path_factory.mktemp("tune") / "smoke"
     p = _tune(SMOKE, "--out", out, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     stdout, stderr = p.communicate(timeout=600)
@@ -82,123 +91,108 @@ def smoke_run(tmp_path_factory):
 
 def test_smoke_run_through_the_cli(smoke_run):
     out, stdout = smoke_run
-    for f in ("gains.toml", "history.csv", "timings.csv", "loss.png", "heldout.json"):
+    for f in (
+        "gains.toml", "history.csv", "validation.csv", "timings.csv", "study.json",
+        "progress.png", "heldout.json", "heldout_seeds.csv", "heldout.png",
+    ):  # fmt: skip
         assert (out / f).stat().st_size > 0, f
-    assert "tracking_improvement" in stdout
-    # gains.toml is a config fragment simulate accepts, with the tuned values
-    cfg = jq.load_config(out / "gains.toml")
-    hist = np.genfromtxt(out / "history.csv", delimiter=",", names=True)
-    assert len(hist) == 14 and np.all(np.isfinite(hist["total"]))
+    assert "tracking_improvement" in stdout and "stressed x1.2" in stdout
+    cfg = jq.load_config(out / "gains.toml")  # a fragment simulate accepts
     assert cfg.ptcm.gamma_f == [5, 6, 8, 6, 2, 2]  # not tuned: Table 2
-    timings = np.genfromtxt(out / "timings.csv", delimiter=",", names=True)
-    assert timings["iteration"][0] == -2  # the random search ran (once, before the loop)
-    import json
-
-    def _no_nan(c):
-        raise AssertionError(f"heldout.json is not strict JSON: {c}")
-
+    hist = list(csv.DictReader(open(out / "history.csv")))
+    assert [int(r["generation"]) for r in hist] == list(range(8))
+    val = list(csv.DictReader(open(out / "validation.csv")))
+    assert [int(r["generation"]) for r in val] == [2, 2, 4, 4, 6, 6, 8, 8]
+    for r in val:  # a set is feasible exactly when no limit fails, and says which one does
+        assert (r["feasible"] == "1") == (r["fails"] == ""), r
     h = json.loads((out / "heldout.json").read_text(), parse_constant=_no_nan)
-    assert h["loss_terms"]["effort"]["improvement"] is None  # 0 / 0: null, not NaN
-    assert set(h["diverged"]) == {"tuned", "table2"}
-    assert len(h["tracking_improvement_ci"]) == 2
-    assert set(h["chattering_ratio"]) == {"u1", "u2", "u3", "u4"}
-    st = json.loads((out / "stress.json").read_text(), parse_constant=_no_nan)
-    # 14 iterations, validation every 2 (+ the final iterate), 2 starts: up to 16 candidates
-    assert 1 <= len(st["candidates"]) <= 16 and st["passed"] >= 0
-    # an existing non-empty --out without --resume is refused
-    assert main(["tune", str(SMOKE), "--out", str(out)]) == 2
+    assert set(h["stressed"]) == {"x1.2", "x1.5"}
+    for sec in (h, *h["stressed"].values()):
+        assert set(sec["diverged"]) == {"tuned", "table2"}
+        assert len(sec["tracking_improvement_ci"]) == 2
+        assert set(sec["chattering_ratio_per_seed"]) == {"u1", "u2", "u3", "u4"}
+    study = json.loads((out / "study.json").read_text())
+    assert study["generations"] == 8 and study["resumed_from"] is None
+    assert main(["tune", str(SMOKE), "--out", str(out)]) == 2  # non-empty --out
 
 
 def test_resume_after_kill_is_bit_identical(smoke_run, tmp_path):
-    """The smoke config killed (``kill -9``) after its checkpoint of iteration 4 or later,
-    then ``--resume``: the same files as the uninterrupted run, bit for bit. The smoke
-    config has the random-search initialiser (the resumed run restores the starts from the
-    checkpoint instead of searching again) and the stress screen, whose candidates (every
-    validated iterate) come back from the checkpoint: ``stress.json`` is bit-identical too."""
+    """Killed (``kill -9``) after its checkpoint of generation 4 or 6, then ``--resume``: the
+    same files as the uninterrupted run, bit for bit, and the resumed run started at the
+    checkpoint's generation (the generations before it were not run again)."""
     ref, _ = smoke_run
     out = tmp_path / "killed"
-    p = _tune(SMOKE, "--out", out)
-    ckpt = out / "checkpoint.npz"
+    p = _tune(SMOKE, "--out", out, env=_env(JAXQUAD_TUNE_PAUSE="0.3"))
+    ckpt = out / "checkpoint.pkl"
     deadline = time.monotonic() + 600
+    gen = 0
     while time.monotonic() < deadline and p.poll() is None:
         if ckpt.exists():
             try:
-                it = int(np.load(ckpt)["iteration"])
-            except (OSError, ValueError, KeyError):
-                it = 0
-            if it >= 4:
+                gen = pickle.loads(ckpt.read_bytes())["gen"]
+            except (OSError, EOFError, pickle.UnpicklingError):
+                gen = 0
+            if gen >= 4:
                 break
         time.sleep(0.02)
     assert p.poll() is None, "the run ended before it could be killed"
     os.kill(p.pid, signal.SIGKILL)
     p.wait()
-    killed_at = int(np.load(ckpt)["iteration"])
-    assert 4 <= killed_at < 14
+    killed_at = pickle.loads(ckpt.read_bytes())["gen"]
+    assert killed_at in (4, 6)
     assert not (out / "gains.toml").exists()
     assert _tune(SMOKE, "--out", out, "--resume").wait(timeout=600) == 0
-    for f in ("gains.toml", "history.csv", "stress.json"):
+    for f in ("gains.toml", "history.csv", "validation.csv", "heldout.json", "heldout_seeds.csv"):
         assert (out / f).read_bytes() == (ref / f).read_bytes(), f
-    import json
-
-    held = [json.loads((d / "heldout.json").read_text()) for d in (out, ref)]
-    assert [h.pop("seconds") > 0 for h in held] == [True, True]  # the one wall-clock field
-    assert held[0] == held[1]
-
-
-def _stress(**fields) -> dict:
-    return {"validation": {"stress": fields}}
+    study = json.loads((out / "study.json").read_text())
+    assert study["resumed_from"] == killed_at
+    assert study["generations_run"] == 8 - killed_at  # what was skipped
 
 
 @pytest.mark.parametrize(
     "changes, field",
     [
-        ({"bogus": 1}, "bogus"),
-        ({"train": {"seeds": -2}}, "train.seeds"),
-        ({"validation": {"seed_start": -1}}, "validation.seed_start"),
-        ({"variables": {"lam": "all", "kappa": "all"}}, "variables.kappa"),
-        ({"variables": {"lam": []}}, "variables.lam"),
-        ({"variables": {}}, "variables"),
-        ({"bounds": {"lam": [3.0, 1.0]}}, "bounds.lam"),
-        ({"heldout": {"window": [0.4, 0.2]}}, "heldout.window"),
-        ({"validation": {"seed_start": 1001}}, "validation.seed_start"),
-        ({"optimizer": {"name": "newton"}}, "optimizer.name"),
         ({"controller": "pid"}, "controller"),
-        ({"method": "bayes"}, "method"),
+        ({"method": "newton"}, "method"),
+        ({"budget": "ten minutes"}, "budget"),
+        ({"budget": "0g"}, "budget"),
+        ({"budget": "2.5g"}, "budget"),
         ({"dtype": "float16"}, "dtype"),
-        ({"starts": {"count": 0}}, "starts.count"),
-        ({"starts": {"init": "grid"}}, "starts.init"),
-        ({"starts": {"perturb": [2.0, 1.0]}}, "starts.perturb"),
-        ({"optimizer": {"learning_rate": -0.1}}, "optimizer.learning_rate"),
-        ({"train": {"window": [0.2, 0.9]}}, "train.window"),
+        ({"variables": {"kappa": "all"}}, "variables.kappa"),
+        ({"variables": {"lam": ["q"]}}, "variables.lam"),
+        ({"variables": {"lam": []}}, "variables.lam"),
+        ({"variables": {"lam": ["z", "z"]}}, "variables.lam"),
+        ({"variables": {}}, "variables"),
+        ({"bounds": {"gamma_f": [1.0, 2.0]}}, "bounds.gamma_f"),
+        ({"bounds": {"lam": [5.0, 1.0]}}, "bounds.lam"),
+        ({"box": [2.0, 4.0]}, "box"),
+        ({"family": {"gust_amp": [0.6, 0.2]}}, "family"),
+        ({"family": {"warp": 1.0}}, "family"),
+        ({"objective": {"risk": "max"}}, "objective.risk"),
+        ({"objective": {"alpha": 1.0}}, "objective.alpha"),
+        ({"objective": {"tolerance": -0.1}}, "objective.tolerance"),
+        ({"objective": {"max_seed_ratio": 0.5}}, "objective.max_seed_ratio"),
+        ({"objective": {"constrained": ["u5"]}}, "objective.constrained.0"),
+        ({"objective": {"constrained": ["u2", "u2"]}}, "objective.constrained"),
+        ({"train": {"seeds": 0}}, "train.seeds"),
+        ({"train": {"window": [0.3, 0.2]}}, "train.window"),
+        ({"train": {"window": [0.1, 9.0]}}, "train.window"),
         ({"train": {"dt": 0.5}}, "train.dt"),
-        ({"loss": {"rho_tv": [1.0, 2.0]}}, "loss.rho_tv"),
-        ({"loss": {"q": [1.0, 1.0, 1.0]}}, "loss.q"),
-        ({"random": {"box": [0.0, 4.0]}}, "random.box"),
+        ({"train": {"scales": []}}, "train.scales"),
+        ({"train": {"scales": [1.0, 2.0]}}, "train.scales"),  # m(t) <= 0
+        ({"validation": {"scale": 1.7}}, "validation.scale"),  # m(t) <= 0
+        ({"validation": {"every": 0}}, "validation.every"),
+        ({"validation": {"seed_start": 1001}}, "validation.seed_start"),
+        ({"heldout": {"seed_start": 100001}}, "heldout.seed_start"),
+        ({"heldout": {"scales": [2.0]}}, "heldout.scales"),
         ({"heldout": {"ci": 1.5}}, "heldout.ci"),
-        ({"optimizer": {"per_channel": True}}, "optimizer.per_channel"),
-        ({"loss": {"tv_per_seed": True, "tv_relative": False}}, "loss.tv_per_seed"),
-        ({"random": {"loss": {"tv_per_seed": True}}}, "random.loss.tv_per_seed"),
-        ({"random": {"loss": {"rho_x": 1.0}}}, "random.loss.rho_x"),
-        ({"validation": {"window": [0.2, 0.9]}}, "validation.window"),
-        ({"validation": {"duration": 1.0, "window": [0.5, 1.5]}}, "validation.window"),
-        ({"optimizer": {"line_search": [0.0, 1.0, 1.0]}}, "optimizer.line_search"),
-        ({"optimizer": {"line_search": [-1.0, 1.0]}}, "optimizer.line_search.0"),
-        ({"validation": {"max_chattering": [1.0, -1.0, 1.0, 1.0]}}, "validation.max_chattering.1"),
-        ({"validation": {"max_chattering_seed": [2.0, 2.0]}}, "validation.max_chattering_seed"),
-        ({"validation": {"max_diverged": -1}}, "validation.max_diverged"),
-        (_stress(scale=0.0), "validation.stress.scale"),
-        (
-            {"validation": {"stress": {"seeds": 4, "seed_start": 200000}}},
-            "validation.stress.seed_start",
-        ),
-        (
-            {"validation": {"stress": {"family": {"d14_amp": [2.0, 1.0]}}}},
-            "validation.stress.family",
-        ),
-        (
-            {"validation": {"stress": {"max_extra_diverged": -1}}},
-            "validation.stress.max_extra_diverged",
-        ),
+        ({"heldout": {"seed_start": 2**31 - 2}}, "heldout.seed_start"),
+        ({"cmaes": {"popsize": 2}}, "cmaes.popsize"),
+        ({"cmaes": {"sigma": 0}}, "cmaes.sigma"),
+        ({"random": {"box": [2.0, 3.0]}}, "random.box"),
+        ({"gradient": {"optimizer": "lbfgs"}}, "gradient.optimizer"),
+        ({"hybrid": {"switch": 1.0}}, "hybrid.switch"),
+        ({"unknown": 1}, "unknown"),
     ],
 )
 def test_bad_config_exits_2_naming_the_field(tmp_path, capsys, changes, field):
@@ -211,464 +205,356 @@ def test_bad_config_exits_2_naming_the_field(tmp_path, capsys, changes, field):
     assert not out.exists()
 
 
-FIELDS = ("lam", "gamma_f", "gamma_g", "gamma_eta", "gamma_alpha", "gamma_mu", "N")
-
-
-@pytest.fixture(scope="module")
-def f64_problem():
-    """Float64, 0.3 s, 2 seeds; start 0 Table 2, start 1 with lam x 30 (diverges)."""
-    assert jax.config.jax_enable_x64
-    cfg = parse_tune_config(
-        dict(
-            dtype="float64",
-            variables={f: "all" for f in FIELDS},
-            starts=dict(count=2),
-            train=dict(duration=0.3, window=[0.1, 0.3], seeds=2, remat_block=0),
-            heldout=dict(seeds=0),
-        )
-    )
-    pb = make_problem(cfg)
-    th0 = pb.space.to_log(pb.params.gains)
-    theta = np.stack([th0, th0 + np.log(np.r_[np.full(6, 30.0), np.ones(36)])])
-    seeds = jnp.arange(1000, 1002)
-    f = jax.jit(lambda t: objective(pb, pb.params, pb.scenario, t, seeds))
-    g = jax.jit(jax.grad(lambda t: f(t)[0]))
-    return pb, theta, f, np.asarray(g(theta))
-
-
-def test_gradient_matches_central_differences_for_every_log_gain(f64_problem):
-    """Measured (0.3 s, float64): at h = 1e-6, |fd - g| <= 5e-8 max|g| for all 42 entries and
-    relative error <= 2e-6 median; the worst relative errors are on gamma_g (|g| ~ 1e-9)."""
-    pb, theta, f, G = f64_problem
-    assert pb.space.size == 42
-    h = 1e-6
-    fd = np.zeros(pb.space.size)
-    for j in range(pb.space.size):
-        e = np.zeros_like(theta)
-        e[0, j] = h
-        fd[j] = (float(f(theta + e)[0]) - float(f(theta - e)[0])) / (2 * h)
-    scale = np.abs(G[0]).max()
-    np.testing.assert_allclose(G[0], fd, rtol=1e-3, atol=1e-6 * scale)
-
-
-def test_no_nan_gradient_when_a_start_diverges(f64_problem):
-    pb, theta, f, G = f64_problem
-    _, terms = f(theta)
-    assert int(terms["diverged"][1]) == 2 and int(terms["diverged"][0]) == 0
-    assert np.all(np.isfinite(G))
-    assert np.isfinite(float(terms["total"][1]))
-
-
-def test_loss_terms_against_a_hand_computed_example():
-    """Every term of tune.loss on made-up metrics (G=2 gain sets, S=3 seeds, one window)
-    against an explicit NumPy loop over seeds and axes."""
-    from jaxquad.tune.loss import loss_terms, weights
-
-    rng = np.random.default_rng(3)
-    m = {
-        "ms": rng.uniform(0, 1e-4, (2, 3, 1, 6)),
-        "effort": rng.uniform(0, 10, (2, 3, 1, 4)),
-        "du_ms": rng.uniform(0, 1e-6, (2, 3, 1, 4)),
-        "chattering": rng.uniform(0, 1, (2, 3, 1, 4)),
-        "divergence_penalty": rng.uniform(0, 1e-3, (2, 3, 1)),
-    }
-    lc = parse_tune_config(
-        dict(
-            loss=dict(
-                q=[1, 2, 3, 4, 5, 6],
-                rho_u=[1e-3, 0, 0, 0],
-                rho_c=7.0,
-                rho_tv=[0, 1, 2, 3],
-                tv_free=[0, 0.5, 0, 0.4],
-            )
-        )
-    ).loss
-    t = {k: np.asarray(v) for k, v in loss_terms(m, weights(lc, jnp.float64)).items()}
-    for g in range(2):
-        pos = att = eff = cha = div = 0.0
-        mean_ch = m["chattering"][g, :, 0].mean(0)
-        cha = sum(j * max(mean_ch[j] - free, 0.0) for j, free in enumerate([0, 0.5, 0, 0.4]))
-        for s in range(3):
-            ms = m["ms"][g, s, 0]
-            pos += (1 * ms[0] + 5 * ms[4] + 6 * ms[5]) / 3  # z, x, y
-            att += (2 * ms[1] + 3 * ms[2] + 4 * ms[3]) / 3  # phi, theta, psi
-            eff += 1e-3 * m["effort"][g, s, 0, 0] / 3
-            du = m["du_ms"][g, s, 0]
-            cha += sum(7.0 * du[j] for j in range(4)) / 3
-            div += 1.0 * m["divergence_penalty"][g, s, 0] / 3
-        ref = dict(position=pos, attitude=att, effort=eff, chatter=cha, divergence=div)
-        for k, v in ref.items():
-            np.testing.assert_allclose(t[k][g], v, rtol=1e-12, err_msg=k)
-        np.testing.assert_allclose(t["total"][g], sum(ref.values()), rtol=1e-12)
-
-
-def test_channel_losses_by_hand_and_composition_by_brute_force():
-    """``channel_losses`` against an explicit loop (channel u2 = phi and y; u3 = theta and
-    x), summing to ``total``; ``search.compose`` against a brute-force pick per column."""
-    from jaxquad.tune.loss import channel_losses, loss_terms, weights
-    from jaxquad.tune.search import compose
-
-    rng = np.random.default_rng(5)
-    G, S = 5, 3
-    m = {
-        "ms": rng.uniform(0, 1e-4, (G, S, 1, 6)),
-        "effort": rng.uniform(0, 10, (G, S, 1, 4)),
-        "du_ms": rng.uniform(0, 1e-6, (G, S, 1, 4)),
-        "chattering": rng.uniform(0, 1, (G, S, 1, 4)),
-        "divergence_penalty": rng.uniform(0, 1e-3, (G, S, 1)),
-    }
-    loss = dict(q=[1, 2, 3, 4, 5, 6], rho_u=1e-3, rho_c=7.0, rho_tv=[0, 1, 2, 3])
-    lc = parse_tune_config(dict(loss=loss | dict(tv_free=[0, 0.5, 0, 0.4]))).loss
-    w = weights(lc, jnp.float64)
-    ch = np.array(channel_losses(m, w))
-    axes = {0: [0], 1: [1, 5], 2: [2, 4], 3: [3]}  # u1: z, u2: phi y, u3: theta x, u4: psi
-    q, free = [1, 2, 3, 4, 5, 6], [0, 0.5, 0, 0.4]
-    for g in range(G):
-        for j, ax in axes.items():
-            ref = sum(q[i] * m["ms"][g, :, 0, i].mean() for i in ax)
-            ref += 1e-3 * m["effort"][g, :, 0, j].mean() + 7.0 * m["du_ms"][g, :, 0, j].mean()
-            ref += j * max(m["chattering"][g, :, 0, j].mean() - free[j], 0.0)
-            ref += m["divergence_penalty"][g, :, 0].mean() / 4
-            np.testing.assert_allclose(ch[g, j], ref, rtol=1e-12)
-    np.testing.assert_allclose(ch.sum(1), loss_terms(m, w)["total"], rtol=1e-12)
-
-    entries = [("lam", i) for i in range(6)] + [("gamma_mu", 5), ("gamma_f", 0)]
-    thetas = rng.normal(size=(G, len(entries)))
-    ch[2, 1] = np.nan  # a non-finite score is never picked
-    comp = compose(thetas, ch, entries)
-    for col, (_, axis) in enumerate(entries):
-        j = next(j for j, ax in axes.items() if axis in ax)
-        scores = [ch[g, j] if np.isfinite(ch[g, j]) else np.inf for g in range(G)]
-        assert comp[col] == thetas[int(np.argmin(scores)), col]
-
-
-def test_clip_by_norm_matches_optax_and_survives_float32_overflow():
-    from jaxquad.tune.loop import clip_by_norm
-
-    g = jnp.asarray([3.0, -4.0, 12.0], jnp.float32)  # |g| = 13
-    for c in (1.0, 13.0, 100.0):
-        ref, _ = optax.clip_by_global_norm(c).update(g, optax.EmptyState())
-        got, _ = clip_by_norm(c).update(g, optax.EmptyState())
-        np.testing.assert_allclose(got, ref, rtol=1e-6)
-    big = g * 1e20  # sum of squares overflows float32; the direction must survive
-    got, _ = clip_by_norm(1.0).update(big, optax.EmptyState())
-    np.testing.assert_allclose(got, np.array([3, -4, 12]) / 13, rtol=1e-6)
-    assert np.all(np.asarray(clip_by_norm(1.0).update(g * 0, None)[0]) == 0)
-
-
-TUNE_EXAMPLES = sorted((ROOT / "sweeps").glob("tune_*.toml"))
+def test_bad_flags_exit_2(tmp_path, capsys):
+    assert main(["tune", "--out", str(tmp_path / "o"), "--budget", "5 parsecs"]) == 2
+    assert "'budget'" in capsys.readouterr().err
+    assert main(["tune", "--out", str(tmp_path / "o"), "--method", "newton"]) == 2
+    assert not (tmp_path / "o").exists()
 
 
 @pytest.mark.parametrize("path", TUNE_EXAMPLES, ids=lambda p: p.name)
 def test_example_tune_configs_parse(path):
-    cfg = parse_tune_config(tomllib.loads(path.read_text()))
-    assert cfg.controller in ("ptcm", "cmtc")
-    if path.name == "tune_composed.toml":
-        assert cfg.method == "random" and cfg.random.compose
+    from jaxquad.tune import load_tune_config
+
+    load_tune_config(path)
+
+
+def test_the_default_problem():
+    cfg = parse_tune_config({})
+    assert (cfg.controller, cfg.method, cfg.budget) == ("ptcm", "cmaes", "10m")
+    assert list(cfg.variables) == ["lam", "gamma_f", "gamma_eta", "gamma_alpha", "gamma_mu"]
+    assert parse_tune_config({"controller": "cmtc"}).variables == {
+        f: "all" for f in ("lam", "gamma_f", "alpha", "beta")
+    }
+
+
+def test_splits_are_disjoint_for_every_generation():
+    cfg = parse_tune_config({})
+    from jaxquad.tune.study import _seed_cap
+
+    cap = _seed_cap(cfg)
+    train = np.concatenate(
+        [np.r_[d[0][0], d[1][0]] for d in map(lambda g: train_draws(cfg, g), (0, cap - 1))]
+    )
+    assert train.max() < cfg.validation.seed_start and train.min() == cfg.train.seed_start
+    vs = validation_draws(cfg)[0]
+    test = cfg.heldout.seed_start + np.arange(cfg.heldout.seeds)
+    assert vs.max() < test.min()
+    (seeds, scales), (lseeds, lscales) = train_draws(cfg, 3)
+    assert list(seeds[:3]) == [1060, 1061, 1062] and list(scales[:4]) == [1.0, 1.2, 1.0, 1.2]
+    assert list(lseeds) == [1076, 1077, 1078, 1079] and set(lscales) == {1.2}
+
+
+# --- the objective by hand --------------------------------------------------------------
+
+
+def test_risk_measures_against_brute_force():
+    rng = np.random.default_rng(0)
+    e = rng.exponential(size=(3, 20))
+    for alpha in (0.5, 0.8, 0.9, 0.97):
+        k = int(np.ceil((1 - alpha) * 20 - 1e-9))
+        brute = [np.mean(sorted(row)[-k:]) for row in e]
+        np.testing.assert_allclose(objective.risk(e, "cvar", alpha), brute, rtol=1e-14)
+        np.testing.assert_allclose(objective.risk(jnp.asarray(e), "cvar", alpha), brute, rtol=1e-12)
+        s = np.sort(e, 1)
+        pos = alpha * 19
+        lo = int(np.floor(pos))
+        q = s[:, lo] + (pos - lo) * (s[:, min(lo + 1, 19)] - s[:, lo])
+        np.testing.assert_allclose(objective.risk(e, "quantile", alpha), q, rtol=1e-14)
+    np.testing.assert_allclose(objective.risk(e, "mean", 0.9), e.sum(1) / 20, rtol=1e-14)
+
+
+def _metrics(ms_pos, ch, dv):
+    """Metrics leaves (P, S, 1, ...) with the position mean square split over z, x, y."""
+    ms_pos, ch = np.asarray(ms_pos, float), np.asarray(ch, float)
+    ms = np.zeros((*ms_pos.shape, 1, 6))
+    ms[..., 0, 0], ms[..., 0, 4], ms[..., 0, 5] = 0.5 * ms_pos, 0.25 * ms_pos, 0.25 * ms_pos
+    ms[..., 0, 1] = 99.0  # attitude: not in the objective
+    return {"ms": ms, "chattering": ch[..., None, :], "diverged": np.asarray(dv, bool)}
+
+
+def test_assess_by_hand():
+    obj = parse_tune_config({"objective": {"tolerance": 0.1, "max_seed_ratio": 3.0}}).objective
+    # 3 draws: 0, 1 nominal, 2 stressed; base chattering 1 on every input and draw
+    base = _metrics([1.0, 1.0, 1.0], np.ones((3, 4)), [0, 0, 0])
+    base = {k: v for k, v in base.items()}
+    base = {
+        k: v for k, v in zip(base, (base["ms"], base["chattering"], base["diverged"]), strict=True)
+    }
+    ch = np.ones((4, 3, 4))
+    ch[1, :2, 2] = [1.1, 1.2]  # u3 seed-mean 1.15 > 1.1 on the nominal draws
+    ch[2, 2, 1] = 3.5  # u2 on the stressed draw: 3.5 > 3 (its seed mean is nominal only: 1)
+    ch[3, :, 0] = 50.0  # u1: not constrained
+    m = _metrics(
+        [[1, 2, 3], [1, 1, 1], [2, 2, 2], [4, 4, 4]], ch, [[0] * 3, [0] * 3, [0] * 3, [0, 1, 0]]
+    )
+    base = {k: v[0] for k, v in _metrics([[1, 1, 1]], np.ones((1, 3, 4)), [[0, 0, 0]]).items()}
+    nominal, stressed = np.array([1, 1, 0], bool), np.array([0, 0, 1], bool)
+    a = objective.assess(m, base, nominal, stressed, obj)
+    np.testing.assert_allclose(a.f, np.log([2.0, 1.0, 2.0, 4.0]), rtol=1e-14)
+    np.testing.assert_allclose(a.ratio[1], [1.0, 1.0, 1.15, 1.0], rtol=1e-14)
+    np.testing.assert_allclose(a.worst[2], [1.0, 3.5, 1.0, 1.0], rtol=1e-14)
+    np.testing.assert_allclose(a.worst[3], [50.0, 1.0, 1.0, 1.0])  # u1 is not constrained
+    np.testing.assert_allclose(
+        a.violation, [0, np.log(1.15 / 1.1), np.log(3.5 / 3.0), 1.0], rtol=1e-12
+    )
+    assert list(a.feasible) == [True, False, False, False]
+    np.testing.assert_allclose(a.rms, np.sqrt([1.5, 1.0, 2.0, 4.0]), rtol=1e-14)
+    # feasibility first: the feasible set, then the infeasible ones by violation
+    assert list(np.argsort(objective.rank_key(a))) == [0, 1, 2, 3]
+
+
+def test_lagrangian_by_hand_and_its_gradient_by_central_differences():
+    jax.config.update("jax_enable_x64", True)
+    obj = parse_tune_config({"objective": {"tolerance": 0.05}}).objective
+    rng = np.random.default_rng(1)
+    S = 6
+    ch0 = jnp.asarray(rng.uniform(0.5, 1.5, (S, 1, 4)))
+    nominal = np.array([1, 0] * 3, bool)
+    lam, mu = jnp.asarray([0.0, 2.0, 0.1, 0.0]), 10.0
+
+    def metrics(x):  # x (3,): position error scale and two chattering multipliers
+        ms = jnp.zeros((S, 1, 6)).at[:, 0, 0].set(x[0] ** 2 * jnp.arange(1.0, S + 1))
+        ch = (
+            ch0
+            * jnp.asarray([1.0, 1.0, 1.0, 1.0])
+            * jnp.stack([jnp.ones(()), x[1], x[2], jnp.ones(())])
+        )
+        return {"ms": ms, "chattering": ch, "divergence_penalty": jnp.zeros((S, 1))}
+
+    def L(x):
+        return objective.lagrangian(metrics(x), {"chattering": ch0}, nominal, obj, lam, mu)[0]
+
+    x = jnp.asarray([0.3, 1.2, 0.9])
+    g = np.log([1.0, 1.2, 0.9, 1.0]) - np.log(1.05)
+    g[[0]] = 0  # u1 is not constrained
+    psi = np.where(g >= -lam / mu, lam * g + mu * g**2 / 2, -(lam**2) / (2 * mu))
+    psi[0] = 0.0
+    f = np.log(np.mean(0.09 * np.arange(1, S + 1)))
+    np.testing.assert_allclose(L(x), f + psi.sum(), rtol=1e-12)
+    grad = jax.grad(L)(x)
+    h = 1e-6
+    fd = [(L(x + h * e) - L(x - h * e)) / (2 * h) for e in np.eye(3)]
+    np.testing.assert_allclose(grad, fd, rtol=1e-7)
+
+
+# --- strategies on closed-form problems --------------------------------------------------
+
+
+def _quadratic_tell(thetas, target, limit):
+    """A constrained problem: f = |theta - target|^2, feasible where theta_0 <= limit."""
+    f = np.log(np.sum((thetas - target) ** 2, 1) + 1e-12)
+    viol = np.maximum(thetas[:, 0] - limit, 0.0)
+    z = np.zeros((len(thetas), 4))
+    return strategies.Told(objective.Assessment(f, z, z, np.zeros(len(thetas)), viol, f))
+
+
+def test_cmaes_finds_the_constrained_optimum_of_a_quadratic():
+    theta0, target = np.zeros(4), np.array([1.0, -0.5, 0.25, 0.0])
+    s = strategies.CMAES(theta0, theta0 - 3, theta0 + 3, popsize=12, sigma=0.5, seed=3)
+    state = s.init()
+    for _ in range(150):
+        ask = s.ask(state, 0.0)
+        state = s.tell(state, ask, _quadratic_tell(ask.thetas, target, 0.5))
+    np.testing.assert_allclose(s.favourite(state), [0.5, -0.5, 0.25, 0.0], atol=2e-3)
+    # the state pickles and continues bit for bit (what --resume relies on)
+    copy = pickle.loads(pickle.dumps(state))
+    a1, a2 = s.ask(state, 0.0), s.ask(copy, 0.0)
+    np.testing.assert_array_equal(a1.thetas, a2.thetas)
+
+
+def test_gradient_strategy_dual_ascent_reaches_the_kkt_point():
+    """min (x0 - 2)^2 + (x1 + 1)^2 s.t. g = x0 - 1 <= 0: x* = (1, -1), multiplier 2."""
+    lo, hi = np.full(2, -5.0), np.full(2, 5.0)
+    s = strategies.Gradient(np.zeros(2), lo, hi, "adam", 0.05, 10.0, 5.0, 0.5)
+    state = s.init()
+    for _ in range(1500):
+        ask = s.ask(state, 0.0)
+        x, lam, mu = ask.thetas[0], ask.lam[1], ask.mu
+        g = x[0] - 1.0
+        dpsi = lam + mu * g if g >= -lam / mu else 0.0
+        grad = np.array([2 * (x[0] - 2) + dpsi, 2 * (x[1] + 1)])
+        told = strategies.Told(None, 0.0, np.array([0.0, g, 0.0, 0.0]), grad)
+        state = s.tell(state, ask, told)
+    np.testing.assert_allclose(s.favourite(state), [1.0, -1.0], atol=2e-2)
+    np.testing.assert_allclose(state["lam"][1], 2.0, atol=5e-2)
+
+
+def test_random_search_is_sobol_in_the_box_and_resumable():
+    theta0 = np.log([2.0, 3.0])
+    s = strategies.RandomSearch(theta0, theta0 - 9, theta0 + 9, 8, [0.25, 4.0], seed=0)
+    st = s.init()
+    a = s.ask(st, 0.0)
+    assert np.all(np.abs(a.thetas - theta0) <= np.log(4.0) + 1e-12)
+    st = s.tell(st, a, _quadratic_tell(a.thetas, theta0, 99.0))
+    b = s.ask(st, 0.0)
+    from scipy.stats import qmc
+
+    u = qmc.Sobol(2, scramble=True, seed=0).random(16)[8:]
+    np.testing.assert_allclose(b.thetas, theta0 + np.log(0.25) + u * np.log(16.0), rtol=1e-13)
+
+
+def test_hybrid_switches_at_its_share_of_the_budget():
+    theta0 = np.zeros(3)
+    cma = strategies.CMAES(theta0, theta0 - 2, theta0 + 2, 6, 0.3, 0)
+    grad = strategies.Gradient(theta0, theta0 - 2, theta0 + 2, "sgd", 0.1, 1.0, 1.0, 0.1)
+    h = strategies.Hybrid(cma, grad, 0.5)
+    st = h.init()
+    a = h.ask(st, 0.2)
+    assert len(a.thetas) == 6 and not a.grad
+    st = h.tell(st, a, _quadratic_tell(a.thetas, theta0 + 1, 9.0))
+    fav = h.favourite(st)
+    b = h.ask(st, 0.5)
+    assert b.grad and np.array_equal(b.thetas[0], fav)  # the gradient starts at CMA's mean
+
+
+# --- the driver on a synthetic problem ---------------------------------------------------
+
+
+class _FakeProblem:
+    """forward(): position ms = |theta - c|^2 + 1e-3 per draw; u2 chattering ratio to the
+    base = exp(theta_0) (feasible on validation iff theta_0 <= log(1.02))."""
+
+    def __init__(self, n=3):
+        self.theta0 = np.zeros(n)
+        self.space = SimpleNamespace(log_lo=np.full(n, -2.0), log_hi=np.full(n, 2.0))
+        self.c = np.array([0.5, -0.3, 0.2])[:n]
+        self.calls = []
+
+    def chunk(self, n):
+        return n
+
+    def forward(self, thetas, seeds, scales, section="train", chunk=None):
+        P, S = len(thetas), len(seeds)
+        self.calls.append((section, P, S))
+        ms = np.sum((thetas - self.c) ** 2, 1)[:, None] + 1e-3 + 0 * seeds[None]
+        ch = np.ones((P, S, 4))
+        ch[:, :, 1] = np.exp(thetas[:, 0])[:, None]
+        m = _metrics(ms, ch, np.zeros((P, S)))
+        b = {
+            k: v[0]
+            for k, v in _metrics(np.ones((1, S)), np.ones((1, S, 4)), np.zeros((1, S))).items()
+        }
+        return m, b
+
+
+def test_the_pick_is_the_best_set_feasible_on_validation():
+    cfg = parse_tune_config(
+        {
+            "budget": "12g",
+            "validation": {"every": 3},
+            "cmaes": {"popsize": 6},
+            "heldout": {"seeds": 0},
+        }
+    )
+    fake = _FakeProblem()
+    res = run_study(cfg, fake)
+    assert res.generations == 12 and res.stopped == "generations"
+    assert [v["generation"] for v in res.validated] == [3, 3, 6, 6, 9, 9, 12, 12]
+    feas = [i for i, v in enumerate(res.validated) if v["ratio_u2"] <= 1.02]
+    assert [v["feasible"] for v in res.validated] == [i in feas for i in range(8)]
+    best = min(feas, key=lambda i: res.validated[i]["f"])
+    assert res.picked == best and np.array_equal(res.theta, res.validated[best]["theta"])
+    # validation draws: 16 seeds twice (nominal, x 1.2), 2 sets a call; training: 16 draws
+    # over 20 s and 4 over the validation horizon; the screen: 4 sets x 64 seeds
+    assert ("validation", 2, 32) in fake.calls and ("train", 6, 16) in fake.calls
+    assert ("validation", 6, 4) in fake.calls and ("validation", 4, 64) in fake.calls
+
+
+def test_no_feasible_set_gives_the_base_gains():
+    cfg = parse_tune_config({"budget": "4g", "validation": {"every": 2}, "cmaes": {"popsize": 4}})
+    fake = _FakeProblem()
+    fake.theta0 = np.full(3, 0.5)  # every set near it chatters more than the base on u2
+    fake.space = SimpleNamespace(log_lo=np.full(3, 0.4), log_hi=np.full(3, 2.0))
+    res = run_study(cfg, fake)
+    assert res.picked == -1 and np.array_equal(res.theta, fake.theta0)
+    assert all("u2 seed-mean ratio" in v["fails"] for v in res.validated)
+
+
+# --- the test summary from its per-seed file ----------------------------------------------
+
+
+def test_heldout_summary_recomputed_from_the_per_seed_file(smoke_run):
+    """tracking_improvement, its paired bootstrap interval, the chattering ratios and the
+    divergence counts of heldout.json, recomputed from heldout_seeds.csv alone."""
+    out, _ = smoke_run
+    h = json.loads((out / "heldout.json").read_text())
+    rows = list(csv.DictReader(open(out / "heldout_seeds.csv")))
+    assert list(rows[0]) == list(SEED_COLUMNS)
+    cfg = tomllib.loads(SMOKE.read_text())
+    B = cfg["heldout"]["bootstrap"]
+    rng = np.random.default_rng(cfg.get("seed", 0))
+    for scale, sec in [(1.0, h), (1.2, h["stressed"]["x1.2"]), (1.5, h["stressed"]["x1.5"])]:
+        get = {
+            name: [r for r in rows if float(r["scale"]) == scale and r["set"] == name]
+            for name in ("tuned", "table2")
+        }
+        e = {
+            n: np.array([sum(float(r[k]) for k in ("ms_z", "ms_x", "ms_y")) for r in v])
+            for n, v in get.items()
+        }
+        n = len(e["tuned"])
+        ti = 1 - (sum(e["tuned"]) / sum(e["table2"])) ** 0.5
+        assert sec["tracking_improvement"] == pytest.approx(ti, rel=1e-12, abs=1e-14)
+        boots = sorted(
+            1 - (sum(e["tuned"][i]) / sum(e["table2"][i])) ** 0.5
+            for i in rng.integers(0, n, size=(B, n))
+        )
+        lo, hi = np.quantile(boots, [0.025, 0.975])
+        assert sec["tracking_improvement_ci"] == pytest.approx([lo, hi], rel=1e-12)
+        for j in range(1, 5):
+            c = {k: [float(r[f"chattering_u{j}"]) for r in v] for k, v in get.items()}
+            assert sec["chattering_ratio"][f"u{j}"] == pytest.approx(
+                sum(c["tuned"]) / sum(c["table2"]), rel=1e-12
+            )
+            per = sorted(a / b for a, b in zip(c["tuned"], c["table2"], strict=True))
+            assert sec["chattering_ratio_per_seed"][f"u{j}"]["max"] == pytest.approx(per[-1])
+            assert sec["chattering_ratio_per_seed"][f"u{j}"]["seeds_above_1"] == sum(
+                p > 1 for p in per
+            )
+        for name in ("tuned", "table2"):
+            assert sec["diverged"][name] == sum(int(r["diverged"]) for r in get[name])
+
+
+# --- the closed-loop gradient ------------------------------------------------------------
 
 
 @pytest.fixture(scope="module")
-def smoke_ranking():
-    """``(data, cfg, problem, ranking)``: ``rank_random`` on the smoke problem at 0.1 s, 5
-    samples x 2 rounds with composition (13 sets), 4 of them re-ranked on validation; the
-    search ranks by its own loss (``random.loss``: z weighted 3x)."""
-    from jaxquad.tune.search import rank_random
+def f64_problem():
+    jax.config.update("jax_enable_x64", True)
+    from jaxquad.tune import make_problem
 
-    data = tomllib.loads(SMOKE.read_text())
-    del data["validation"]["stress"]
-    data["train"] |= {"duration": 0.1, "window": [0.0, 0.1]}
-    data["random"] = {"samples": 5, "chunk": 4, "compose": True, "rounds": 2, "shrink": 0.5}
-    data["random"]["loss"] = {"q": [3.0, 1.0, 1.0, 1.0, 1.0, 1.0]}
-    data["starts"] = {"count": 4}
-    data["method"] = "random"
-    cfg = parse_tune_config(data)
-    pb = make_problem(cfg)
-    return data, cfg, pb, rank_random(cfg, pb)
-
-
-def test_random_rounds_and_composition_on_the_smoke_problem(smoke_ranking):
-    """``rank_random`` with ``compose`` and 2 rounds: the rows are round 1 (base + samples),
-    the composed set, round 2 (inside the shrunk box around the best of what came before),
-    the composed set over all; each composed row is ``compose`` of the rows before it, and
-    every row's total is its own forward evaluation by ``random.loss`` (not ``[loss]``)."""
-    from jaxquad.tune.loop import train_seeds
-    from jaxquad.tune.problem import search_problem
-    from jaxquad.tune.search import compose
-
-    _, cfg, loop_pb, rk = smoke_ranking
-    pb = search_problem(cfg, loop_pb)
-    np.testing.assert_array_equal(np.asarray(pb.weights["q"]), [3.0, 1, 1, 1, 1, 1])
-    n = pb.space.size
-    assert rk.thetas.shape == (6 + 1 + 5 + 1, n) and rk.totals.shape == (13,)
-    np.testing.assert_array_equal(rk.thetas[0], pb.space.to_log(pb.params.gains))
-    # the scores again, by one more evaluation of every row, with the per-channel split
-    seeds = jnp.asarray(train_seeds(cfg, 0))
-    f = jax.jit(lambda th: objective(pb, pb.params, pb.scenario, th, seeds, channels=True)[1])
-    terms = [f(jnp.asarray(rk.thetas[i : i + 1], pb.dtype)) for i in range(13)]
-    tot = np.array([float(t["total"][0]) for t in terms])
-    ch = np.array([np.asarray(t["channels"][0], np.float64) for t in terms])
-    np.testing.assert_allclose(rk.totals, tot, rtol=1e-6)
-    other = objective(loop_pb, pb.params, pb.scenario, rk.thetas[:1], seeds)[1]["total"]
-    assert float(other[0]) < tot[0] / 1.01  # [loss] weighs z 1x: a different ranking loss
-    np.testing.assert_allclose(rk.thetas[6], compose(rk.thetas[:6], ch[:6], pb.space.entries))
-    np.testing.assert_allclose(rk.thetas[12], compose(rk.thetas[:12], ch[:12], pb.space.entries))
-    centre = rk.thetas[int(np.argmin(tot[:7]))]
-    d = rk.thetas[7:12] - centre
-    assert np.all(np.abs(d) <= np.log(4.0) * 0.5 + 1e-12) and np.abs(d).max() > 0.1
-
-
-@pytest.mark.parametrize("per_channel", [False, True])
-def test_line_search_picks_the_brute_force_best_multiplier(f64_problem, per_channel):
-    """``loop.line_search`` against a by-hand search: each candidate theta + a * upd
-    evaluated on its own, the best multiplier by total loss (or per input channel, each
-    entry moved by its channel's best multiplier). Start 1 diverges: its finite
-    candidates still rank."""
-    from jaxquad.tune.loop import line_search
-    from jaxquad.tune.loss import CHANNEL_OF_AXIS
-
-    pb, theta, f, G = f64_problem
-    seeds = jnp.arange(1000, 1002)
-    alphas = (0.0, 0.5, 2.0)
-    upd = -0.05 * np.sign(G)
-    new, mult = jax.jit(
-        lambda th, u: line_search(pb, pb.params, pb.scenario, th, u, seeds, alphas, per_channel)
-    )(theta, upd)
-    channel = np.array([CHANNEL_OF_AXIS[i] for _, i in pb.space.entries])
-    for k in range(2):
-        cand = [np.clip(theta[k] + a * upd[k], pb.space.log_lo, pb.space.log_hi) for a in alphas]
-        terms = [objective(pb, pb.params, pb.scenario, c[None], seeds, True)[1] for c in cand]
-        if per_channel:
-            score = np.array([np.asarray(t["channels"][0]) for t in terms])  # (A, 4)
-        else:
-            score = np.array([[float(t["total"][0])] * 4 for t in terms])
-        pick = np.argmin(score, 0)
-        assert len(set(pick)) > 1 or not per_channel or k == 1  # the split does something
-        want = np.array([cand[pick[channel[j]]][j] for j in range(len(channel))])
-        np.testing.assert_array_equal(np.asarray(new[k]), want)
-        np.testing.assert_array_equal(np.asarray(mult[k]), np.asarray(alphas)[pick])
-
-
-def test_relative_chattering_allowance_is_the_base_index_on_the_same_seeds(f64_problem):
-    """``loss.tv_relative``: the hinge allowance is ``tv_free`` x the base gains' seed-mean
-    chattering index on the same seeds, i.e. the absolute hinge with that allowance computed
-    by a separate evaluation of the base gains; no gradient flows through the allowance."""
-    pb, theta, f, G = f64_problem
-    seeds = jnp.arange(1000, 1002)
-    m0 = jq.evaluate(
-        pb.controller, pb.params, pb.scenario, seeds,
-        jax.tree.map(lambda a: a[None], pb.params.gains), family=pb.family, cfg=pb.sim,
-    )  # fmt: skip
-    base_tv = np.mean(np.asarray(m0["chattering"])[0, :, 0], 0)
-    ratio = np.array([0.0, 0.8, 0.9, 1.1])
-    w = dict(pb.weights, rho_tv=jnp.asarray([0.0, 2.0, 3.0, 4.0]))
-    rel = pb._replace(weights=dict(w, tv_free=jnp.asarray(ratio)), tv_relative=True)
-    ab = pb._replace(weights=dict(w, tv_free=jnp.asarray(ratio * base_tv)))
-    # value and the derivative along the gradient's sign pattern (forward mode: a much
-    # smaller program to compile than value_and_grad, and a full-rank check of the hinge)
-    v = jnp.asarray(np.sign(G[:1]))
-
-    def jvp(q):
-        obj = lambda u: objective(q, pb.params, pb.scenario, u, seeds)[0]  # noqa: E731
-        return jax.jit(lambda t: jax.jvp(obj, (t,), (v,)))(theta[:1])
-
-    (vr, dr), (va, da) = jvp(rel), jvp(ab)
-    # start 0 is the base: the 0.8 x allowance on u2 binds
-    assert float(vr) > float(f(theta)[1]["total"][0]) + 1e-6
-    np.testing.assert_allclose(float(vr), float(va), rtol=1e-12)
-    np.testing.assert_allclose(float(dr), float(da), rtol=1e-9)
-
-
-def test_per_seed_chattering_hinge_is_the_log_ratio_above_the_base_seed_by_seed(f64_problem):
-    """``loss.tv_per_seed``: the hinge is ``rho_tv_j mean_s max(0, log(c_sj / (tv_free_j
-    c0_sj)))`` with ``c0`` the base gains' index on the same seed, written here from two
-    ``jq.evaluate`` calls; value and the derivative along the gradient's sign pattern
-    (forward mode), for the base gains (start 0: ratio 1 on every seed, so a 0.9
-    allowance binds on every seed and 1.1 on none) and lam x 30 (start 1, diverges)."""
-    # measured: start 0 value 0.6322, slope -11.71, both equal to the print precision; start 1
-    # (it diverges) 0 and 0
-    pb, theta, f, G = f64_problem
-    seeds = jnp.arange(1000, 1002)
-    ratio = jnp.asarray([0.0, 0.9, 1.1, 0.9])
-    rho = jnp.asarray([0.0, 2.0, 3.0, 4.0])
-    w = dict(pb.weights, rho_tv=rho, tv_free=ratio)
-    q = pb._replace(weights=w, tv_relative=True, tv_per_seed=True)
-    ev = lambda g: jq.evaluate(pb.controller, pb.params, pb.scenario, seeds, g,  # noqa: E731
-                               family=pb.family, cfg=pb.sim)["chattering"][:, :, 0]  # fmt: skip
-    c0 = ev(jax.tree.map(lambda a: a[None], pb.params.gains))[0]  # (S, 4)
-
-    def by_hand(t):  # u2..u4 (u1 has rho 0); a seed with index 0 (frozen at t = 0) counts 0
-        c = ev(pb.space.from_log(t, pb.params.gains))[..., 1:]  # (K, S, 3)
-        pos = c > 0
-        lr = jnp.log(jnp.where(pos, c, 1.0)) - jnp.log(ratio[1:] * c0[:, 1:])
-        return jnp.sum(rho[1:] * jnp.mean(jnp.where(pos, jnp.maximum(lr, 0.0), 0.0), 1), -1)
-
-    def chatter(t):
-        return objective(q, pb.params, pb.scenario, t, seeds)[1]["chatter"]
-
-    v = jnp.asarray(np.sign(G))
-    (hv, hd), (ov, od) = [jax.jit(lambda t, g=g: jax.jvp(g, (t,), (v,)))(theta)
-                          for g in (by_hand, chatter)]  # fmt: skip
-    want0 = float(np.log(1 / 0.9)) * (2.0 + 4.0)  # start 0: u2, u4 at 0.9, u3 free
-    np.testing.assert_allclose(float(ov[0]), want0, rtol=1e-12)
-    np.testing.assert_allclose(np.asarray(ov), np.asarray(hv), rtol=1e-12)
-    np.testing.assert_allclose(np.asarray(od), np.asarray(hd), rtol=1e-9, atol=1e-12)
-    assert abs(float(od[0])) > 1e-6  # the hinge has a slope at the base gains
-
-
-def test_hard_chattering_limit_picks_the_best_feasible_set_by_hand(smoke_ranking, monkeypatch):
-    """``validation.max_chattering`` (seed-mean) and ``max_chattering_seed`` (seed by seed)
-    in random search: the top sets and the base gains evaluated together by
-    ``jq.evaluate`` on the validation seeds; a set whose chattering index exceeds ratio x
-    the base's on any input (seed-mean, or on any one seed) is dropped, the best of the
-    rest wins. A limit that binds on the unconstrained winner moves the pick; a limit
-    nothing meets leaves the base gains."""
-    from jaxquad.tune import search
-    from jaxquad.tune.loop import Limits, feasible_loss, val_seeds
-    from jaxquad.tune.loss import loss_terms
-
-    data, cfg, pb, rk = smoke_ranking
-    monkeypatch.setattr(search, "rank_random", lambda *a, **k: rk)  # the same ranking
-    top = np.argsort(rk.totals, kind="stable")[:4]
-    sets = np.concatenate([rk.thetas[:1], rk.thetas[top]])  # the base, then the top 4
-    g = pb.space.from_log(jnp.asarray(sets, pb.dtype), pb.params.gains)
-    vs = jnp.asarray(val_seeds(cfg))
-    m = jq.evaluate(pb.controller, pb.params, pb.scenario, vs, g, family=pb.family,
-                    cfg=pb.val_sim)  # fmt: skip
-    tots = np.asarray(loss_terms(m, pb.weights)["total"], np.float64)[1:]
-    per_seed = np.asarray(m["chattering"], np.float64)[:, :, 0]  # (5, S, 4)
-    free = int(np.argmin(tots))
-    for key, ratios in (
-        ("max_chattering", np.mean(per_seed[1:], 1) / np.mean(per_seed[0], 0)),  # (4, 4)
-        ("max_chattering_seed", np.max(per_seed[1:] / per_seed[0], 1)),  # worst seed
-    ):
-        # a limit on u2..u4 just below the unconstrained winner's worst ratio there
-        lim = float(np.max(ratios[free, 1:])) * 0.999
-        ok = np.all(ratios[:, 1:] <= lim, 1)
-        assert ok.any() and not ok[free], f"{key}: pick a seed/box where the limit binds"
-        want = top[np.argmin(np.where(ok, tots, np.inf))]
-        d = dict(data, validation={**data["validation"], key: [1e9, lim, lim, lim]})
-        res = search.run_random(parse_tune_config(d), pb)
-        assert res.start == want != top[free], key
-        np.testing.assert_array_equal(res.theta, rk.thetas[want])
-        np.testing.assert_allclose(res.val_loss, np.where(ok, tots, np.inf), rtol=1e-6)
-    # nothing feasible: inf everywhere, and run_random falls back to row 0 (the base)
-    ch, chs = np.mean(per_seed[1:], 1), per_seed[1:]
-    dv = np.array([0, 1, 0, 2])  # diverged validation seeds per set (made up)
-    for lim in (Limits(mean=np.zeros(4)), Limits(seed=np.zeros(chs.shape[1:]))):
-        assert not np.isfinite(feasible_loss(tots, ch, chs, dv, lim)).any()
-    np.testing.assert_array_equal(feasible_loss(tots, ch, chs, dv, None), tots)
-    # validation.max_diverged: a set diverging on more seeds than allowed is dropped
-    want = np.where(dv <= 1, tots, np.inf)
-    np.testing.assert_array_equal(feasible_loss(tots, ch, chs, dv, Limits(diverged=1)), want)
-    np.testing.assert_array_equal(feasible_loss(tots, ch, chs, dv, Limits(diverged=0))[[1, 3]],
-                                  [np.inf, np.inf])  # fmt: skip
-
-
-def test_stress_verdict_closed_form():
-    """``stress._verdict``: divergences beyond the base's, the worst per-seed ratio over the
-    seeds neither diverged on, x / 0 = inf and 0 / 0 = 1."""
-    from types import SimpleNamespace
-
-    from jaxquad.tune.stress import _verdict
-
-    ch = np.ones((4, 3, 4))  # the base, then sets 1..3; 3 seeds; u1..u4
-    dv = np.zeros((4, 3), bool)
-    dv[0, 1] = True  # the base diverges on seed 1
-    ch[0, 2, 1] = 0.0  # and has no u2 chattering on seed 2
-    ch[1, 0, 2] = 3.0  # set 1: u3 three times the base's on seed 0,
-    dv[1, 1] = dv[1, 2] = True  # diverges on seeds 1 and 2: one more than the base
-    ch[2, 1, :] = 50.0  # set 2 bursts on seed 1, where the base diverged: not counted
-    ch[2, 2, 1] = 0.0  # and has no u2 chattering on seed 2 either: 0 / 0
-    ch[3, 2, 1] = 0.5  # set 3 chatters on u2 on seed 2 where the base does not: 0.5 / 0
-    st = SimpleNamespace(max_chattering_seed=[np.inf, 2.0, 2.0, 2.0], max_extra_diverged=0)
-    passed, extra, worst = _verdict(ch, dv, st)
-    np.testing.assert_array_equal(extra, [1, -1, -1])
-    np.testing.assert_array_equal(worst[0], [1.0, 1.0, 3.0, 1.0])  # seed 0 only
-    np.testing.assert_array_equal(worst[1], [1.0, 1.0, 1.0, 1.0])
-    np.testing.assert_array_equal(worst[2], [1.0, np.inf, 1.0, 1.0])
-    np.testing.assert_array_equal(passed, [False, True, False])
-    st.max_extra_diverged, st.max_chattering_seed = 1, [np.inf, 3.0, 3.0, 3.0]
-    np.testing.assert_array_equal(_verdict(ch, dv, st)[0], [True, True, False])
-
-
-def test_stress_screen_picks_the_first_candidate_that_passes_by_hand(smoke_ranking, monkeypatch):
-    """``validation.stress`` in random search: the re-ranked sets in validation order and
-    the base gains evaluated by ``jq.evaluate`` on the stressed family (amplitudes x 1.5); a
-    per-seed chattering limit just below the validation winner's worst ratio there moves
-    the pick to the first set in validation order within it; none passing: the base."""
-    from jaxquad.tune import search
-    from jaxquad.tune.config import STRESS_SCALED
-    from jaxquad.tune.loop import feasible_loss, val_seeds, validation_terms
-
-    data, cfg, pb, rk = smoke_ranking
-    monkeypatch.setattr(search, "rank_random", lambda *a, **k: rk)
-    top = np.argsort(rk.totals, kind="stable")[:4]
-    p, sc = pb.params, pb.scenario
-    th = jnp.asarray(rk.thetas[top], pb.dtype)
-    vals = validation_terms(pb)(th, jnp.asarray(val_seeds(cfg)), pb.weights["tv_free"], p, sc)
-    order = top[np.argsort(feasible_loss(*vals, None), kind="stable")]  # validation order
-    stress = {"seeds": 3, "seed_start": 300000, "scale": 1.5, "chunk": 2}
-    c = parse_tune_config(dict(data, validation={**data["validation"], "stress": stress}))
-    fam = c.stress_family()
-    for f in STRESS_SCALED:
-        assert getattr(fam, f) == tuple(1.5 * a for a in getattr(pb.family, f))
-    g = pb.space.from_log(jnp.asarray(rk.thetas[order], pb.dtype), p.gains)
-    g = jq.stack_gains([p.gains, *(jax.tree.map(lambda a, i=i: a[i], g) for i in range(4))])
-    seeds = np.arange(300000, 300003, dtype=np.int32)
-    m = jq.evaluate(pb.controller, p, sc, seeds, g, family=fam, cfg=pb.val_sim)
-    ch = np.asarray(m["chattering"], np.float64)[:, :, 0]
-    assert not np.asarray(m["diverged"]).any(), "pick a scale where nothing diverges"
-    worst = np.max(ch[1:] / ch[0], 1)  # (4, 4) per candidate, per input
-    lim = float(np.max(worst[0, 1:])) * 0.999  # the validation winner fails
-    ok = np.all(worst[:, 1:] <= lim, 1)
-    assert ok.any() and not ok[0], "pick a scale where the limit binds"
-    stress["max_chattering_seed"] = [1e9, lim, lim, lim]
-    c = parse_tune_config(dict(data, validation={**data["validation"], "stress": stress}))
-    res = search.run_random(c, pb)
-    first = int(np.argmax(ok))
-    assert res.start == order[first] and res.stress["passed"] == first
-    np.testing.assert_array_equal(res.theta, rk.thetas[order[first]])
-    got = np.array([x["worst_chattering_ratio"] for x in res.stress["candidates"]])
-    np.testing.assert_allclose(got, worst[: len(got)], rtol=1e-6)
-    assert len(got) == 2 * (first // 2 + 1)  # stopped at the chunk with the pass
-    stress["max_chattering_seed"] = 0.0  # nothing passes: the base gains (row 0)
-    c = parse_tune_config(dict(data, validation={**data["validation"], "stress": stress}))
-    res = search.run_random(c, pb)
-    assert res.start == 0 and res.stress["passed"] == -1 and len(res.stress["candidates"]) == 4
-
-
-def test_a_result_that_is_the_base_gains_is_them_bit_for_bit(monkeypatch, tmp_path):
-    """When tuning falls back to the base gains (nothing met the limits), ``gains.toml`` is
-    Table 2 exactly: exp(log(x)) in float32 is not x for every gain (gamma_eta and
-    gamma_alpha of Table 2 came back 1 ulp off before)."""
-    from jaxquad.tune import loop
-    from jaxquad.tune.api import tune
-
-    data = tomllib.loads(SMOKE.read_text())
-    data["variables"] = {
-        f: "all" for f in ("lam", "gamma_f", "gamma_eta", "gamma_alpha", "gamma_mu")
-    }
-    data["heldout"] = {"seeds": 0}
-    del data["validation"]["stress"]
-    cfg = parse_tune_config(data)
-
-    def fallback(cfg, problem, *a, **k):
-        theta = problem.space.to_log(problem.params.gains)
-        return loop.TuneResult(theta, -1, np.full(2, np.inf), (), np.zeros((0, 0)), [])
-
-    monkeypatch.setattr(loop, "run_gradient", fallback)
-    res = tune(cfg, tmp_path / "out")
-    base = jq.make("ptcm", dtype="float32")[1].gains
-    written = jq.make("ptcm", config=tmp_path / "out" / "gains.toml", dtype="float32")[1].gains
-    for f in base._fields:
-        np.testing.assert_array_equal(
-            np.asarray(getattr(res.gains, f)), np.asarray(getattr(base, f))
-        )
-        np.testing.assert_array_equal(np.asarray(getattr(written, f)), np.asarray(getattr(base, f)))
-    # and what the fix is for: the round trip through float32 log-gains is not exact
-    pb = res.problem
-    g = pb.space.from_log(np.asarray(pb.space.to_log(base), np.float32), base)
-    assert any(
-        not np.array_equal(np.asarray(getattr(g, f)), np.asarray(getattr(base, f)))
-        for f in base._fields
+    cfg = parse_tune_config(
+        {
+            "dtype": "float64",
+            "variables": {"lam": ["z", "x"], "gamma_mu": ["y"]},
+            "train": {"duration": 0.3, "window": [0.1, 0.3], "seeds": 2, "scales": [1.0, 1.2]},
+            "gradient": {"remat_block": 0},
+        }
     )
+    return make_problem(cfg)
+
+
+def test_closed_loop_lagrangian_gradient_matches_central_differences(f64_problem):
+    p = f64_problem
+    (seeds, scales), _ = train_draws(p.cfg, 0)
+    nominal = scales == 1.0
+    theta = p.theta0 + np.array([0.3, -0.2, 0.1])
+    _, base = p.forward(theta[None], seeds, scales)
+    lam = np.array([0.0, 0.5, 0.5, 0.5])
+    loss, g, grad = p.value_and_grad(theta, seeds, scales, base, nominal, lam, 10.0)
+    h = 1e-6
+    fd = []
+    for e in np.eye(3):
+        lp = p.value_and_grad(theta + h * e, seeds, scales, base, nominal, lam, 10.0)[0]
+        lm = p.value_and_grad(theta - h * e, seeds, scales, base, nominal, lam, 10.0)[0]
+        fd.append((lp - lm) / (2 * h))
+    np.testing.assert_allclose(grad, fd, rtol=2e-5, atol=1e-9 * np.max(np.abs(fd)))
+    # the forward program's metrics of the same set give the same Lagrangian's f
+    m, _ = p.forward(theta[None], seeds, scales)
+    e = m["ms"][0, :, 0][:, [0, 4, 5]].sum(-1)
+    ratio = m["chattering"][0, nominal, 0].mean(0) / base["chattering"][nominal, 0].mean(0)
+    gg = np.log(ratio) - np.log(1.02)
+    gg[0] = 0.0
+    np.testing.assert_allclose(g, gg, rtol=1e-9, atol=1e-12)
+    assert np.isfinite(loss) and abs(loss - np.log(e.mean())) < 10.0

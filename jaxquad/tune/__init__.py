@@ -1,35 +1,32 @@
-"""Gain tuning by gradient descent through the closed loop (``jaxquad tune``; docs/tuning.md).
+"""Gain tuning under constraints (``jaxquad tune``; docs/tuning.md).
 
-``jaxquad.tune.tune(cfg, out)`` runs the whole workflow (tune, write, held-out evaluation).
+``jaxquad.tune.tune(cfg, out)`` runs the whole workflow (study, outputs, test evaluation).
 
 Modules: :mod:`~jaxquad.tune.config` (TOML schema), :mod:`~jaxquad.tune.params` (log-gain
-decision variables), :mod:`~jaxquad.tune.loss`, :mod:`~jaxquad.tune.problem`,
-:mod:`~jaxquad.tune.loop` (optax multi-start loop, checkpoints), :mod:`~jaxquad.tune.search`
-(random-search baseline), :mod:`~jaxquad.tune.heldout`, :mod:`~jaxquad.tune.outputs`,
-:mod:`~jaxquad.tune.cli`. Importing it initialises nothing.
+decision variables), :mod:`~jaxquad.tune.objective` (risk, constraints, ranking, the
+augmented Lagrangian), :mod:`~jaxquad.tune.problem` (the evaluations on the public batched
+evaluation), :mod:`~jaxquad.tune.strategies` (CMA-ES, random, gradient, hybrid behind one
+ask/tell interface), :mod:`~jaxquad.tune.study` (budget, validation, the pick,
+checkpoints), :mod:`~jaxquad.tune.heldout` (the test evaluation),
+:mod:`~jaxquad.tune.outputs`, :mod:`~jaxquad.tune.cli`. Importing it initialises nothing.
 """
 
 from jaxquad.tune.api import TuneOutcome, tune
 from jaxquad.tune.config import TuneConfig, load_tune_config, parse_tune_config
-from jaxquad.tune.loop import TuneResult, make_optimizer, run_gradient
-from jaxquad.tune.loss import TERMS, loss_terms
 from jaxquad.tune.params import GainSpace, gain_space
-from jaxquad.tune.problem import Problem, make_problem, objective
+from jaxquad.tune.problem import Problem, make_problem
+from jaxquad.tune.study import StudyResult, run_study
 
 __all__ = [
     "GainSpace",
     "Problem",
-    "TERMS",
+    "StudyResult",
     "TuneConfig",
     "TuneOutcome",
-    "TuneResult",
     "gain_space",
     "load_tune_config",
-    "loss_terms",
-    "make_optimizer",
     "make_problem",
-    "objective",
     "parse_tune_config",
-    "run_gradient",
+    "run_study",
     "tune",
 ]

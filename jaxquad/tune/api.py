@@ -1,6 +1,6 @@
 """One call for the whole tuning workflow: :func:`tune` (what ``jaxquad tune`` and the
-notebooks run). Tune (gradient or random search), write the outputs, evaluate tuned vs base
-gains on the held-out seeds."""
+notebooks run): the study (strategy, validation, pick), the outputs, the test evaluation
+of tuned vs base gains."""
 
 from __future__ import annotations
 
@@ -10,79 +10,129 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["TuneOutcome", "tune"]
+__all__ = ["TuneOutcome", "tune", "HISTORY_FIXED", "VALIDATION_FIXED"]
+
+HISTORY_FIXED = ("generation", "feasible", "best_f", "best_rms", "min_violation", "loss")
+VALIDATION_FIXED = (
+    "generation", "source", "f", "rms", "ratio_u1", "ratio_u2", "ratio_u3", "ratio_u4",
+    "stressed_worst_u1", "stressed_worst_u2", "stressed_worst_u3", "stressed_worst_u4",
+    "diverged", "violation", "feasible", "picked", "fails",
+    "screen_passed", "screen_diverged", "screen_worst_u2", "screen_worst_u3", "screen_worst_u4",
+)  # fmt: skip
+SCREEN = (
+    "screen_passed",
+    "screen_diverged",
+    "screen_worst_u2",
+    "screen_worst_u3",
+    "screen_worst_u4",
+)
 
 
 class TuneOutcome(NamedTuple):
     gains: object  # tuned gains (the controller's gains NamedTuple)
-    base: object  # the starting (Table 2 unless base_config) gains
-    result: object  # jaxquad.tune.loop.TuneResult (history rows, winning start, timings)
+    base: object  # the base (Table 2 unless base_config) gains
+    result: object  # jaxquad.tune.study.StudyResult
     heldout: dict | None  # heldout.json's content (None if heldout.seeds = 0)
-    heldout_metrics: dict | None  # per-seed metrics (2, S, ...) of tuned and base
+    heldout_metrics: dict | None  # {scale: (tuned, base) per-seed metrics}
     problem: object  # jaxquad.tune.problem.Problem
 
 
-def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=None):
-    """Run the tuning of a :class:`~jaxquad.tune.config.TuneConfig` and return a
+def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=None, started=None):
+    """Run the tuning of a :class:`~jaxquad.tune.config.TuneConfig`; returns a
     :class:`TuneOutcome`.
 
-    With ``out`` (a directory), write ``gains.toml``, ``history.csv``, ``timings.csv``,
-    ``loss.png``, ``heldout.json``, ``heldout.png`` (``stress.json`` with
-    ``validation.stress``) and the checkpoints there (``resume``
-    continues from ``out/checkpoint.npz``); with ``out=None`` nothing is written and the
-    gradient loop keeps no checkpoint. ``progress(it, n, loss, val)`` is called once per
-    iteration (per chunk in random search).
+    With ``out`` (a directory) write ``gains.toml``, ``history.csv``, ``validation.csv``,
+    ``timings.csv``, ``progress.png``, ``heldout.json``, ``heldout_seeds.csv``,
+    ``heldout.png`` and the checkpoint there (``resume`` continues from
+    ``out/checkpoint.pkl``); with ``out=None`` nothing is written. ``progress(gen, total,
+    info)`` is called once per generation. ``started``: the ``time.perf_counter()`` the
+    wall-clock budget counts from (default: now; the CLI passes its own start).
     """
-    from jaxquad.tune import heldout, outputs
-    from jaxquad.tune.loop import run_gradient
+    started = time.perf_counter() if started is None else started
+    from jaxquad.tune import heldout
     from jaxquad.tune.problem import make_problem
-    from jaxquad.tune.search import run_random
+    from jaxquad.tune.study import run_study
 
     out = Path(out) if out is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     problem = make_problem(cfg)
-    hist = None
-    if out is not None:
-        hist = lambda cols, rows: outputs.write_csv(out / "history.csv", cols, rows)  # noqa: E731
-    if cfg.method == "gradient":
-        res = run_gradient(cfg, problem, out, resume=resume, progress=progress, on_rows=hist)
-    else:
-        res = run_random(cfg, problem, progress=progress)
+    res = run_study(cfg, problem, out, resume=resume, progress=progress, started=started)
     base = problem.params.gains
-    if np.array_equal(res.theta, problem.space.to_log(base)):
-        tuned = base  # the base gains themselves: exp(log(x)) is not x in float32
-    else:
-        tuned = problem.space.from_log(np.asarray(res.theta, problem.dtype), base)
-    summary = m = None
+    theta = None if res.picked < 0 else res.theta
+    tuned = (
+        base if theta is None else problem.space.from_log(np.asarray(theta, problem.dtype), base)
+    )
+    summary = evals = None
     if cfg.heldout.seeds:
         t0 = time.perf_counter()
-        m = heldout.evaluate_heldout(cfg, problem, [tuned, base])
-        summary = heldout.summarise(cfg, problem, m)
-        summary["seconds"] = time.perf_counter() - t0
+        chunk = problem.chunk(3 * 2 * cfg.validation.seeds)  # the validation program's
+        evals = heldout.evaluate_heldout(cfg, problem, theta, chunk)
+        summary = heldout.summarise(cfg, evals)
+        res.timings["test"] = time.perf_counter() - t0
     if out is not None:
-        hist(res.columns, res.rows)
+        write_outputs(cfg, out, problem, res, tuned, summary, evals)
+    return TuneOutcome(tuned, base, res, summary, evals, problem)
+
+
+def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals) -> None:
+    from jaxquad.tune import heldout, outputs
+
+    space = problem.space
+    names = space.names
+    if res.picked >= 0:
+        v = res.validated[res.picked]
+        header = (
+            f"jaxquad tune ({cfg.controller}, {cfg.method}, {res.generations} generations): "
+            f"generation {v['generation']} ({v['source']}), validation position RMS "
+            f"{1e3 * v['rms']:.3f} mm, feasible"
+        )
+    else:
         header = f"jaxquad tune ({cfg.controller}, {cfg.method}): "
-        st = res.stress
-        if st is not None and st["passed"] >= 0:
-            header += f"start {res.start}, candidate {st['passed'] + 1} by validation loss, "
-            header += "the first to pass validation.stress"
-        elif st is not None and np.isfinite(res.val_loss).any():
-            header += "no candidate passed validation.stress: base gains"
-        elif np.isfinite(res.val_loss).any():
-            val = float(np.min(res.val_loss))
-            header += f"start {res.start}, validation loss {val:.6g}"
-        else:
-            header += "no set met validation's limits (or all diverged): base gains"
-        outputs.atomic_write(out / "gains.toml", outputs.gains_toml(cfg.controller, tuned, header))
-        outputs.write_csv(out / "timings.csv", ("iteration", "seconds"), res.timings)
-        if len(res.rows):
-            base_vals = np.exp(problem.space.to_log(base))
-            names = problem.space.names
-            outputs.loss_figure(out / "loss.png", res.columns, res.rows, names, base_vals)
-        if res.stress is not None:
-            outputs.write_json(out / "stress.json", res.stress)
-        if summary is not None:
-            outputs.write_json(out / "heldout.json", summary)
-            outputs.heldout_figure(out / "heldout.png", m, summary)
-    return TuneOutcome(tuned, base, res, summary, m, problem)
+        header += "no set was feasible on validation: base gains"
+    outputs.atomic_write(out / "gains.toml", outputs.gains_toml(cfg.controller, tuned, header))
+    extra = sorted({k for h in res.history for k in h} - set(HISTORY_FIXED) - {"theta"})
+    cols = (*HISTORY_FIXED, *extra, *names)
+    rows = [
+        [h[c] for c in HISTORY_FIXED] + [h.get(k, float("nan")) for k in extra]
+        + list(np.exp(h["theta"]))
+        for h in res.history
+    ]  # fmt: skip
+    outputs.write_csv(out / "history.csv", cols, rows)
+    vrows = []
+    for i, v in enumerate(res.validated):
+        row = [v[c] for c in VALIDATION_FIXED[:-7]]
+        sc = v.get("screen")
+        scr = [-1, -1, *[float("nan")] * 3]
+        if sc is not None:
+            scr = [int(sc["passed"]), sc["diverged"], *sc["worst"][1:]]
+        vrows.append(row + [i == res.picked, v["fails"], *scr, *np.exp(v["theta"])])
+    outputs.write_csv(out / "validation.csv", (*VALIDATION_FIXED, *names), vrows)
+    t = res.timings
+    phases = ("compile", "train", "validation", "screen", "test", "total")
+    trows = [[k, float(t[k])] for k in phases if k in t]
+    outputs.write_csv(out / "timings.csv", ("phase", "seconds"), trows)
+    study = {
+        "method": cfg.method,
+        "budget": cfg.budget,
+        "generations": res.generations,
+        "stopped": res.stopped,
+        "resumed_from": res.resumed_from,
+        "generations_run": res.generations - (res.resumed_from or 0),
+        "validated": len(res.validated),
+        "picked": None if res.picked < 0 else res.validated[res.picked]["generation"],
+        "picked_source": None if res.picked < 0 else res.validated[res.picked]["source"],
+    }
+    outputs.write_json(out / "study.json", study)
+    if res.history:
+        tol = 1 + cfg.objective.tolerance
+        limit = {u: tol for u in cfg.objective.constrained}
+        outputs.progress_figure(
+            out / "progress.png", res.history, res.validated, space, problem.theta0, limit
+        )
+    if summary is not None:
+        outputs.write_json(out / "heldout.json", summary)
+        outputs.write_csv(
+            out / "heldout_seeds.csv", heldout.SEED_COLUMNS, heldout.per_seed_rows(cfg, evals)
+        )
+        outputs.heldout_figure(out / "heldout.png", evals, summary)

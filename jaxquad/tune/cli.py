@@ -1,9 +1,12 @@
-"""``jaxquad tune CONFIG.toml --out DIR [--resume]``: parse, validate, tune, evaluate, write.
+"""``jaxquad tune [CONFIG.toml] --out DIR [--controller C] [--method M] [--budget B]
+[--resume]``: parse, validate, tune, evaluate, write.
 
-Outputs (atomic): ``gains.toml`` (a ``[ptcm]``/``[cmtc]`` fragment for ``jaxquad simulate
---config``), ``history.csv``, ``timings.csv``, ``loss.png``, ``heldout.json``,
-``heldout.png``, ``checkpoint.npz``. An existing non-empty DIR is an error without
-``--resume``; bad configuration exits 2 before anything is written.
+With no config the default problem is tuned (docs/tuning.md): the controller's slopes and
+learning rates on all axes, CMA-ES, 10 minutes. Outputs (atomic): ``gains.toml`` (a
+``[ptcm]``/``[cmtc]`` fragment for ``jaxquad simulate --config``), ``history.csv``,
+``validation.csv``, ``timings.csv``, ``progress.png``, ``heldout.json``,
+``heldout_seeds.csv``, ``heldout.png``, ``checkpoint.pkl``. An existing non-empty DIR is an
+error without ``--resume``; bad configuration exits 2 before anything is written.
 """
 
 from __future__ import annotations
@@ -17,10 +20,15 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(subparsers):
-    t = subparsers.add_parser("tune", help="tune gains by gradient descent through the closed loop")
-    t.add_argument("config", help="tuning TOML (docs/tuning.md)")
+    t = subparsers.add_parser("tune", help="tune gains under chattering and divergence constraints")
+    t.add_argument(
+        "config", nargs="?", help="tuning TOML (docs/tuning.md); default: the default problem"
+    )
     t.add_argument("--out", required=True, help="output directory (new or empty)")
-    t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
+    t.add_argument("--controller", choices=["ptcm", "cmtc"], help="overrides the config's")
+    t.add_argument("--method", choices=["cmaes", "gradient", "random", "hybrid"])
+    t.add_argument("--budget", help="wall clock (90s, 10m, 1h) or generations (40g)")
+    t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pkl")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=run)
     return t
@@ -28,7 +36,7 @@ def add_parser(subparsers):
 
 def _check_out(out: Path, resume: bool):
     import jaxquad as jq
-    from jaxquad.tune.loop import CHECKPOINT
+    from jaxquad.tune.study import CHECKPOINT
 
     if out.exists() and not out.is_dir():
         raise jq.ConfigError(f"--out '{out}': not a directory")
@@ -41,58 +49,77 @@ def _check_out(out: Path, resume: bool):
 
 
 def run(args) -> int:
+    import time
+
+    started = time.perf_counter()  # the wall-clock budget counts from here
+    import jax
+
     from jaxquad.tune.config import load_tune_config
 
-    cfg = load_tune_config(args.config)
+    over = {"controller": args.controller, "method": args.method, "budget": args.budget}
+    cfg = load_tune_config(args.config, over)
     out = Path(args.out)
     _check_out(out, args.resume)
+    if cfg.dtype == "float64":
+        jax.config.update("jax_enable_x64", True)  # the entry point's precision step
 
-    import numpy as np
     from tqdm import tqdm
 
     from jaxquad.tune.api import tune
+    from jaxquad.tune.config import parse_budget
 
+    kind, amount = parse_budget(cfg.budget)
     bar = None
 
-    def progress(it, n, loss, val):
+    def progress(gen, total, info):
         nonlocal bar
         if args.quiet:
             return
         if bar is None:
-            bar = tqdm(total=n, initial=it, desc="tune", file=sys.stderr, dynamic_ncols=True)
-        bar.set_postfix(loss=f"{loss:.4g}", val=f"{val:.4g}")
+            fmt = "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}{postfix}]"
+            if kind == "seconds":
+                fmt = "{desc}: generation {n_fmt} [{elapsed}{postfix}]"
+            bar = tqdm(total=total, initial=gen - 1, desc="tune", file=sys.stderr,
+                       dynamic_ncols=True, bar_format=fmt)  # fmt: skip
+        post = {"feasible": info["feasible"], "best_val_rms": "-"}
+        if info["val"] == info["val"]:  # not NaN: a feasible set was validated
+            post["best_val_rms"] = f"{1e3 * info['val']:.3f}mm"
+        if info["left"] is not None:
+            post["left"] = f"{max(0, info['left']):.0f}s"
+        bar.set_postfix(post, refresh=False)
         bar.update(1)
 
     print(
-        f"tuning {cfg.controller} ({cfg.method}): {cfg.starts.count} starts x "
-        f"{cfg.train.seeds} seeds x {cfg.train.duration:g} s",
+        f"tuning {cfg.controller} ({cfg.method}, budget {cfg.budget}): "
+        f"{len(cfg.variables)} fields, {cfg.train.seeds} draws x {cfg.train.duration:g} s per "
+        f"generation, validation every {cfg.validation.every}",
         flush=True,
     )
-    res = tune(cfg, out, resume=args.resume, progress=progress)
+    res = tune(cfg, out, resume=args.resume, progress=progress, started=started)
     if bar is not None:
         bar.close()
-    if not np.isfinite(res.result.val_loss).any():
-        v = cfg.validation
-        limits = (v.max_chattering, v.max_chattering_seed, v.max_diverged)
-        limited = any(x is not None for x in limits)
-        why = "met validation's limits" if limited else "stayed finite"
-        print(f"warning: no set {why} on the validation seeds: the result is the base gains")
-    st = res.result.stress
-    if st is not None:
-        s = cfg.validation.stress
-        where = f"{s.seeds} seeds of the family x {s.scale:g}"
-        if st["passed"] >= 0:
-            print(f"stress screen ({where}): candidate {st['passed'] + 1} passed")
-        elif np.isfinite(res.result.val_loss).any():
-            print(f"warning: no candidate passed the stress screen ({where}): the base gains")
-    summary = res.heldout
-    if summary is not None:
-        ci = summary["tracking_improvement_ci"]
+    r = res.result
+    print(f"{r.generations} generations ({r.stopped}), {len(r.validated)} validated sets")
+    if r.picked < 0:
+        print("warning: no set was feasible on validation: the result is the base gains")
+        if r.validated:
+            print(f"  last validated set fails: {r.validated[-1]['fails']}")
+    s = res.heldout
+    if s is not None:
+        ci = s["tracking_improvement_ci"]
         print(
-            f"held-out ({summary['n_seeds']} seeds, {cfg.heldout.duration:g} s): "
-            f"tracking_improvement {summary['tracking_improvement']:.3f} "
-            f"[{ci[0]:.3f}, {ci[1]:.3f}], diverged {summary['diverged']}, chattering ratio "
-            + " ".join(f"{k}={v:.2f}" for k, v in summary["chattering_ratio"].items())
+            f"test ({s['n_seeds']} seeds, {cfg.heldout.duration:g} s): tracking_improvement "
+            f"{s['tracking_improvement']:.3f} [{ci[0]:.3f}, {ci[1]:.3f}], diverged "
+            f"{s['diverged']}, chattering ratio "
+            + " ".join(f"{k}={v:.3f}" for k, v in s["chattering_ratio"].items())
         )
+        for name, st in s["stressed"].items():
+            worst = max(
+                (v["max"] for v in st["chattering_ratio_per_seed"].values() if v), default=0
+            )
+            print(
+                f"  stressed {name}: improvement {st['tracking_improvement']:.3f}, diverged "
+                f"{st['diverged']}, worst per-seed chattering ratio {worst:.2f}"
+            )
     print(f"wrote {out}")
     return 0

@@ -1,12 +1,15 @@
 """TOML schema of ``jaxquad tune`` (pydantic, ``extra="forbid"``: unknown keys are errors).
 
-:func:`load_tune_config` raises :class:`jaxquad.ConfigError` with one line naming the field
-(``config field 'train.seeds': ...``); the CLI turns it into exit status 2. The reference
-is ``docs/tuning.md``; ``sweeps/tune_*.toml`` are examples.
+Every section is optional: ``TuneConfig()`` is the default problem (PTCM; lam, gamma_f,
+gamma_eta, gamma_alpha, gamma_mu on all axes; CMA-ES; 10 minutes). :func:`load_tune_config`
+raises :class:`jaxquad.ConfigError` with one line naming the field (``config field
+'train.seeds': ...``); the CLI turns it into exit status 2. Reference: docs/tuning.md.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import re
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -15,160 +18,138 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 import jaxquad as jq
 from jaxquad.config.schema import read_toml
 
-__all__ = ["TuneConfig", "load_tune_config", "parse_tune_config", "GAIN_FIELDS"]
+__all__ = [
+    "DEFAULT_VARIABLES",
+    "GAIN_FIELDS",
+    "STRESS_SCALED",
+    "TuneConfig",
+    "load_tune_config",
+    "parse_budget",
+    "parse_tune_config",
+]
 
 NonNeg = Annotated[int, Field(ge=0)]
 PosInt = Annotated[int, Field(gt=0)]
 Pos = Annotated[float, Field(gt=0)]
 Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
-Weights4 = float | Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=4, max_length=4)]
+Frac = Annotated[float, Field(gt=0, lt=1)]
 
 #: tunable gain fields per controller (every field of its gains NamedTuple)
 GAIN_FIELDS = {
     "ptcm": ("lam", "gamma_f", "gamma_g", "gamma_eta", "gamma_alpha", "gamma_mu", "N", "vartheta"),
     "cmtc": ("lam", "gamma_f", "gamma_g", "alpha", "beta", "vartheta"),
 }
+#: the default decision variables: the sliding slopes and the learning rates, all axes
+DEFAULT_VARIABLES = {
+    "ptcm": ("lam", "gamma_f", "gamma_eta", "gamma_alpha", "gamma_mu"),
+    "cmtc": ("lam", "gamma_f", "alpha", "beta"),
+}
+#: the amplitude ranges a stress scale multiplies (training, validation and test draws)
+STRESS_SCALED = ("gust_amp", "d14_amp", "dm_amp", "dIxy_amp", "dIz_amp")
+INPUTS = ("u1", "u2", "u3", "u4")
 
 
 class _M(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
-class Starts(_M):
-    count: PosInt = 1  # K, multi-start
-    table2: bool = True  # start 0 is the base gains (Table 2 unless base_config says otherwise)
-    init: Literal["perturb", "random"] = "perturb"  # the other starts: perturbed / random search
-    perturb: Pair = [0.25, 4.0]  # init = perturb: base x log-uniform multiplier per entry
-    learning_rates: list[Pos] | None = None  # per start, cycled; None: optimizer.learning_rate
+class Objective(_M):
+    """minimise ``risk`` of the per-seed position mean square subject to the chattering and
+    divergence constraints (docs/tuning.md, "The problem")."""
 
-
-class Optimizer(_M):
-    name: Literal["adam", "adamw", "sgd", "rmsprop", "adabelief", "lion", "nadam"] = "adam"
-    learning_rate: Pos = 0.05  # in log-gain units per step
-    schedule: Literal["constant", "cosine", "exponential", "warmup_cosine"] = "constant"
-    decay: Annotated[float, Field(gt=0, le=1)] = 0.1  # final lr / lr (cosine, exponential)
-    clip_norm: Pos = 1.0  # optax.clip_by_global_norm, per start
-    iterations: NonNeg = 20
-    checkpoint_every: PosInt = 5
-    # multipliers of the optax update tried each iteration, forward only, on that
-    # iteration's training seeds (the best is taken; include 0 to allow no step); [] = off
-    line_search: Annotated[list[Annotated[float, Field(ge=0)]], Field(max_length=16)] = []
-    per_channel: bool = False  # line search: pick the multiplier per input channel u1..u4
+    risk: Literal["mean", "cvar", "quantile"] = "mean"
+    alpha: Frac = 0.9  # cvar: mean of the worst 1 - alpha of the seeds; quantile: its level
+    constrained: list[Literal["u1", "u2", "u3", "u4"]] = ["u2", "u3", "u4"]
+    tolerance: Annotated[float, Field(ge=0, le=1)] = 0.02  # seed-mean index <= (1 + tol) x base
+    max_seed_ratio: Annotated[float, Field(gt=1)] = 3.0  # per stressed seed, index / base's
 
 
 class Train(_M):
-    duration: Pos = 5.0  # s, training horizon
-    window: Pair | None = None  # loss window [t0, t1]; default the second half
+    duration: Pos = 20.0  # s
+    window: Pair = [10.0, 20.0]  # the objective's window
     dt: Annotated[float, Field(gt=0, lt=0.05)] = 1e-3
-    seeds: PosInt = 8  # per iteration (minibatch)
-    seed_mode: Literal["stream", "pool"] = "stream"  # fresh seeds each iteration, or fixed
+    seeds: PosInt = 16  # fresh seeds each generation
     seed_start: NonNeg = 1000
-    remat_block: NonNeg | None = None  # None: ~sqrt(n_steps); 0: step checkpoints only
-
-
-FamilyOverrides = dict[str, float | int | bool | list[float]]
-#: the amplitude ranges that ``validation.stress.scale`` multiplies
-STRESS_SCALED = ("gust_amp", "d14_amp", "dm_amp", "dIxy_amp", "dIz_amp")
-
-
-class Stress(_M):
-    """A robustness screen at selection: the candidate sets (every validated iterate, or
-    the re-ranked searched sets), best validation loss first, are rolled out with the base
-    gains on a harsher family; the first that passes is the result."""
-
-    seeds: NonNeg = 0  # 0: off
-    seed_start: NonNeg = 3_000_000
-    scale: Pos = 1.0  # x the amplitude ranges gust_amp, d14_amp, dm_amp, dIxy_amp, dIz_amp
-    family: FamilyOverrides = {}  # DisturbanceFamily overrides after the scaling
-    # on each stressed seed that neither diverges on, a set's chattering index of u_j must
-    # be within max_chattering_seed_j x the base gains' on that seed
-    max_chattering_seed: Weights4 = float("inf")
-    max_extra_diverged: NonNeg = 0  # stressed seeds a set may diverge on beyond the base's
-    chunk: PosInt = 4  # candidate sets per evaluate call (with the base gains)
+    scales: Annotated[list[Pos], Field(min_length=1, max_length=16)] = [1.0, 1.2]  # cycled
+    # more draws per generation over the validation horizon and window, with the amplitudes
+    # x the largest of scales: a set's per-seed bursts and divergences grow over 50-80 s
+    # under stress, which a 20-s rollout cannot show (docs/tuning.md, "Measured")
+    long: NonNeg = 4
 
 
 class Validation(_M):
-    seeds: PosInt = 16
+    seeds: PosInt = 16  # each run nominal and with the amplitudes x scale
     seed_start: NonNeg = 1_000_000
-    every: PosInt = 5  # iterations between validations (best start, best iterate)
-    duration: Pos | None = None  # s; None: the training horizon
-    window: Pair | None = None  # loss window; None: the training window (or the 2nd half)
-    # hard chattering limit per input u1..u4, as a ratio to the base gains' seed-mean index
-    # on the validation seeds and window: a set over it on any input is never picked
-    # (validation loss inf; the base gains are returned if no set meets it). None: off
-    max_chattering: Weights4 | None = None
-    # the same per validation seed: on every seed, a set's index of u_j must be within
-    # max_chattering_seed_j x the base gains' index on that seed (catches the rare seed that
-    # bursts into chattering, which a seed mean of a few seeds hides). None: off
-    max_chattering_seed: Weights4 | None = None
-    # a set that diverges on more than this many validation seeds is never picked. None: off
-    max_diverged: NonNeg | None = None
-    stress: Stress = Stress()
-
-
-class Loss(_M):
-    q: Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=6, max_length=6)] = [
-        1.0
-    ] * 6  # per axis z, phi, theta, psi, x, y
-    rho_u: Weights4 = 0.0  # x effort (integral of u^2) per input
-    rho_c: Weights4 = 0.0  # x du_ms (mean squared input increment) per input
-    rho_tv: Weights4 = 0.0  # x max(0, seed-mean chattering index - tv_free) per input
-    tv_free: Weights4 = 0.0  # chattering index allowed before rho_tv applies (TV / s)
-    rho_d: Annotated[float, Field(ge=0)] = 1.0  # x divergence_penalty
-    # tv_free as a ratio to the base gains' chattering index on the same seeds and window
-    # (1 = "no more chattering than Table 2"), instead of an absolute TV / s
-    tv_relative: bool = False
-    # with tv_relative: the hinge seed by seed on the log ratio to the base gains' index on
-    # the same seed, rho_tv_j x mean_s max(0, log(c_sj / (tv_free_j c_base_sj))): a seed
-    # that bursts into chattering counts log(ratio), not ratio, so one seed in a minibatch
-    # does not swamp the tracking terms (rho_tv then per unit of log ratio)
-    tv_per_seed: bool = False
+    duration: Pos = 80.0
+    window: Pair = [10.0, 80.0]
+    scale: Pos = 1.2
+    every: PosInt = 5  # generations between validations
+    # the robustness screen of the pick: the feasible validated sets, best first, on this
+    # many more seeds at x scale (no divergence, no per-seed ratio above max_seed_ratio);
+    # the first that passes is the result. 0: off
+    screen_seeds: NonNeg = 64
+    screen_candidates: PosInt = 8  # at most this many are screened (in chunks of 4)
 
 
 class Heldout(_M):
-    seeds: NonNeg = 64  # 0: skip the held-out evaluation
+    seeds: NonNeg = 64  # 0: skip the test evaluation
     seed_start: NonNeg = 2_000_000
     duration: Pos = 80.0
-    window: Pair = [10.0, 80.0]  # tracking_improvement window
-    chunk: PosInt = 16  # seeds per evaluate call
+    window: Pair = [10.0, 80.0]
+    scales: list[Pos] = [1.2, 1.5]  # stressed sections, same seeds
+    chunk: PosInt = 32  # seeds per evaluate call
     bootstrap: PosInt = 1000
-    ci: Annotated[float, Field(gt=0, lt=1)] = 0.95
+    ci: Frac = 0.95
+
+
+class CMAES(_M):
+    popsize: Annotated[int, Field(ge=4)] = 16
+    sigma: Pos = 0.5  # initial step size, log-gain units
 
 
 class Random(_M):
-    samples: PosInt = 127  # gain sets in the box (method = "random")
-    box: Pair = [0.25, 4.0]  # log-uniform multipliers of the base per entry
-    chunk: PosInt = 16  # gain sets per evaluate call
-    compose: bool = False  # add the set composed of each input channel's best (search.py)
-    rounds: PosInt = 1  # rounds > 1: new samples around the best set so far, box shrunk
-    shrink: Annotated[float, Field(gt=0, le=1)] = 0.5  # round k's box: box ** (shrink ** k)
-    # the loss the search ranks its sets by (every key of [loss]); None: [loss]. A search
-    # ranks hundreds of sets on one minibatch and keeps the best, so it takes the sets that
-    # trade the most chattering unless its loss is strict; the gradient loop's steps are
-    # judged again on validation, so its loss can be milder (docs/tuning.md)
-    loss: Loss | None = None
+    popsize: PosInt = 16  # Sobol points per generation
+    box: Pair = [0.25, 4.0]  # multipliers of the base gains per entry
+
+
+class Gradient(_M):
+    optimizer: Literal["adam", "sgd", "adabelief", "nadam"] = "adam"
+    learning_rate: Pos = 0.03  # log-gain units per step
+    clip_norm: Pos = 1.0
+    penalty: Pos = 10.0  # augmented Lagrangian mu
+    dual_step: Pos = 1.0  # multiplier step per unit of g after each gradient step
+    remat_block: NonNeg | None = None  # None: ~sqrt(steps); 0: step checkpoints only
+
+
+class Hybrid(_M):
+    switch: Frac = 0.7  # share of the budget CMA-ES gets before the gradient refines
 
 
 class TuneConfig(_M):
     controller: Literal["ptcm", "cmtc"] = "ptcm"
-    method: Literal["gradient", "random"] = "gradient"
+    method: Literal["cmaes", "gradient", "random", "hybrid"] = "cmaes"
+    budget: str = "10m"  # wall clock ("90s", "10m", "1h") or generations ("40g")
     dtype: Literal["float32", "float64"] = "float32"
-    seed: NonNeg = 0  # numpy rng of the start perturbations / random search
-    base_config: str | None = None  # simulate config (plant, design, gains to start from)
-    variables: dict[str, Literal["all"] | list[str]] = {"lam": "all"}
-    bounds: dict[str, Pair] = {}  # absolute box per field, clipped in log space
-    family: FamilyOverrides = {}  # DisturbanceFamily overrides
-    starts: Starts = Starts()
-    optimizer: Optimizer = Optimizer()
+    seed: NonNeg = 0  # rng of the strategy
+    base_config: str | None = None  # simulate config (plant, design, the base gains)
+    variables: dict[str, Literal["all"] | list[str]] | None = None  # None: DEFAULT_VARIABLES
+    box: Pair = [0.01, 100.0]  # search box: multipliers of the base per entry
+    bounds: dict[str, Pair] = {}  # absolute box per field (intersected with box)
+    family: dict[str, float | int | bool | list[float]] = {}  # DisturbanceFamily overrides
+    objective: Objective = Objective()
     train: Train = Train()
     validation: Validation = Validation()
-    loss: Loss = Loss()
     heldout: Heldout = Heldout()
+    cmaes: CMAES = CMAES()
     random: Random = Random()
+    gradient: Gradient = Gradient()
+    hybrid: Hybrid = Hybrid()
 
     @model_validator(mode="after")
     def _check(self):
         fields = GAIN_FIELDS[self.controller]
+        if self.variables is None:
+            self.variables = {f: "all" for f in DEFAULT_VARIABLES[self.controller]}
         if not self.variables:
             raise _Field("variables", "choose at least one gain field")
         for name, axes in self.variables.items():
@@ -182,61 +163,56 @@ class TuneConfig(_M):
                         raise _Field(f"variables.{name}", f"axis {a!r} not in {jq.AXES}")
                 if len(set(axes)) != len(axes):
                     raise _Field(f"variables.{name}", "repeated axis")
+        if not 0 < self.box[0] < 1 < self.box[1]:
+            raise _Field("box", "must satisfy 0 < low < 1 < high (multipliers of the base)")
         for name, (lo, hi) in self.bounds.items():
             if name not in self.variables:
                 raise _Field(f"bounds.{name}", "not a tuned variable")
             if not 0 < lo < hi:
                 raise _Field(f"bounds.{name}", "must satisfy 0 < low < high")
-        for sec, pair in (("starts.perturb", self.starts.perturb), ("random.box", self.random.box)):
-            if not 0 < pair[0] <= pair[1]:
-                raise _Field(sec, "must satisfy 0 < low <= high")
-        o = self.optimizer
-        if o.per_channel and not o.line_search:
-            raise _Field("optimizer.per_channel", "needs optimizer.line_search")
-        if len(set(o.line_search)) != len(o.line_search):
-            raise _Field("optimizer.line_search", "repeated multiplier")
-        for sec, loss in (("loss", self.loss), ("random.loss", self.random.loss)):
-            if loss is not None and loss.tv_per_seed and not loss.tv_relative:
-                raise _Field(f"{sec}.tv_per_seed", f"needs {sec}.tv_relative = true")
-        t = self.train
-        if t.duration < t.dt:
-            raise _Field("train.duration", f"must be at least one step (dt = {t.dt:g} s)")
-        w = self.train_window
-        if not 0 <= w[0] < w[1] <= t.duration:
-            raise _Field("train.window", f"must satisfy 0 <= t0 < t1 <= duration = {t.duration:g}")
-        v, vw = self.validation, self.validation_window
-        if not 0 <= vw[0] < vw[1] <= self.validation_duration:
-            msg = f"must satisfy 0 <= t0 < t1 <= duration = {self.validation_duration:g}"
-            raise _Field("validation.window", msg)
-        if v.duration is not None and v.duration < t.dt:
-            raise _Field("validation.duration", f"must be at least one step (dt = {t.dt:g} s)")
-        h = self.heldout
-        if not 0 <= h.window[0] < h.window[1] <= h.duration:
-            msg = f"must satisfy 0 <= t0 < t1 <= duration = {h.duration:g}"
-            raise _Field("heldout.window", msg)
+        if not 0 < self.random.box[0] <= 1 <= self.random.box[1]:
+            raise _Field("random.box", "must satisfy 0 < low <= 1 <= high")
+        try:
+            parse_budget(self.budget)
+        except ValueError as err:
+            raise _Field("budget", str(err)) from None
+        if len(set(self.objective.constrained)) != len(self.objective.constrained):
+            raise _Field("objective.constrained", "repeated input")
+        for sec in ("train", "validation", "heldout"):
+            s = getattr(self, sec)
+            if s.duration < self.train.dt:
+                msg = f"must be at least one step (dt = {self.train.dt:g} s)"
+                raise _Field(f"{sec}.duration", msg)
+            if not 0 <= s.window[0] < s.window[1] <= s.duration:
+                msg = f"must satisfy 0 <= t0 < t1 <= duration = {s.duration:g}"
+                raise _Field(f"{sec}.window", msg)
         self._check_seed_ranges()
         try:
-            self.disturbance_family()
+            fam = self.disturbance_family()
         except (TypeError, ValueError) as err:
             raise _Field("family", str(err).splitlines()[0]) from None
-        try:
-            self.stress_family()
-        except (TypeError, ValueError) as err:
-            raise _Field("validation.stress.family", str(err).splitlines()[0]) from None
+        scales = {
+            "train.scales": max(self.train.scales),
+            "validation.scale": self.validation.scale,
+            "heldout.scales": max(self.heldout.scales, default=1.0),
+        }
+        for name, s in scales.items():
+            try:
+                jq.family.check_family(scaled_family(fam, s), jq.paper_scenario())
+            except ValueError as err:
+                msg = f"x {s:g} makes {str(err).split('.', 1)[1]} (mass or inertia <= 0)"
+                raise _Field(name, msg) from None
         return self
 
     def _check_seed_ranges(self):
-        n_train = self.train.seeds * (
-            max(self.optimizer.iterations, 1) if self.train.seed_mode == "stream" else 1
-        )
+        v, h = self.validation, self.heldout
         ranges = {
-            "train.seed_start": (self.train.seed_start, n_train),
-            "validation.seed_start": (self.validation.seed_start, self.validation.seeds),
-            "heldout.seed_start": (self.heldout.seed_start, self.heldout.seeds),
+            # generation g draws train.seed_start + g * train.seeds + arange(seeds); the
+            # run stops before the stream reaches validation.seed_start (study.py)
+            "train.seed_start": (self.train.seed_start, self.train.seeds + self.train.long),
+            "validation.seed_start": (v.seed_start, v.seeds + v.screen_seeds),
+            "heldout.seed_start": (h.seed_start, h.seeds),
         }
-        st = self.validation.stress
-        if st.seeds:
-            ranges["validation.stress.seed_start"] = (st.seed_start, st.seeds)
         for name, (a, n) in ranges.items():
             if a + n > 2**31:
                 raise _Field(name, "seeds must stay below 2**31")
@@ -245,35 +221,41 @@ class TuneConfig(_M):
             if a1 + k1 > a2:
                 raise _Field(n2, f"seed range overlaps {n1.split('.')[0]}'s [{a1}, {a1 + k1})")
 
-    @property
-    def train_window(self) -> tuple[float, float]:
-        if self.train.window is None:
-            return (self.train.duration / 2, self.train.duration)
-        return tuple(self.train.window)
-
-    @property
-    def validation_duration(self) -> float:
-        v = self.validation.duration
-        return self.train.duration if v is None else v
-
-    @property
-    def validation_window(self) -> tuple[float, float]:
-        v = self.validation
-        if v.window is not None:
-            return tuple(v.window)
-        if v.duration is None:
-            return self.train_window
-        return (v.duration / 2, v.duration)
-
     def disturbance_family(self) -> jq.DisturbanceFamily:
         return jq.DisturbanceFamily.from_mapping(self.family)
 
-    def stress_family(self) -> jq.DisturbanceFamily:
-        """The family of ``validation.stress``: ``[family]`` with the amplitude ranges
-        :data:`STRESS_SCALED` times ``stress.scale``, then ``stress.family``'s overrides."""
-        st, fam = self.validation.stress, self.disturbance_family()
-        scaled = {f: [st.scale * a for a in getattr(fam, f)] for f in STRESS_SCALED}
-        return jq.DisturbanceFamily.from_mapping({**self.family, **scaled, **st.family})
+    @property
+    def constrained_inputs(self) -> tuple[int, ...]:
+        return tuple(INPUTS.index(u) for u in self.objective.constrained)
+
+
+def scaled_family(family: jq.DisturbanceFamily, scale: float) -> jq.DisturbanceFamily:
+    """``family`` with the amplitude ranges :data:`STRESS_SCALED` times ``scale``."""
+    if scale == 1.0:
+        return family
+    return dataclasses.replace(
+        family, **{f: tuple(scale * a for a in getattr(family, f)) for f in STRESS_SCALED}
+    )
+
+
+_BUDGET = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(s|m|h|g)\s*$")
+
+
+def parse_budget(text: str) -> tuple[str, float]:
+    """``("seconds", x)`` or ``("generations", n)`` of a budget string: ``"90s"``,
+    ``"10m"``, ``"1.5h"`` (wall clock, compilation and the test evaluation included) or
+    ``"40g"`` (generations: the same result on every machine)."""
+    m = _BUDGET.match(str(text))
+    if m is None:
+        raise ValueError(f"{text!r}: give a number and a unit, s / m / h (wall clock) or g")
+    x, unit = float(m.group(1)), m.group(2)
+    if x <= 0:
+        raise ValueError(f"{text!r}: must be > 0")
+    if unit == "g":
+        if x != int(x):
+            raise ValueError(f"{text!r}: generations must be a whole number")
+        return "generations", int(x)
+    return "seconds", x * {"s": 1, "m": 60, "h": 3600}[unit]
 
 
 class _Field(ValueError):
@@ -291,22 +273,25 @@ def parse_tune_config(data: dict) -> TuneConfig:
     except ValidationError as err:
         errs = err.errors()
         # a union (scalar | list) reports one error per member: prefer one that is not
-        # "wrong type", i.e. the member the input was meant for ("[1, -1, 1, 1]": the list)
+        # "wrong type", i.e. the member the input was meant for
         e = next((x for x in errs if not x["type"].endswith(("_type", "_parsing"))), errs[0])
         msg = e["msg"].removeprefix("Value error, ")
         if msg.startswith("config field "):
             raise jq.ConfigError(msg) from None
-        # drop pydantic's union-member tags ("float", "list[...]") from the field path
         parts = [str(x) for x in e["loc"] if not _union_tag(str(x))]
         loc = ".".join(parts) or "(top level)"
         raise jq.ConfigError(f"config field '{loc}': {msg}") from None
 
 
-def load_tune_config(path: str | Path) -> TuneConfig:
-    cfg = parse_tune_config(read_toml(path))
+def load_tune_config(path: str | Path | None, overrides: dict | None = None) -> TuneConfig:
+    """The :class:`TuneConfig` of a TOML file (``None``: the default problem), with
+    top-level ``overrides`` (e.g. the CLI's ``--controller``, ``--method``, ``--budget``)."""
+    data = {} if path is None else read_toml(path)
+    data.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    cfg = parse_tune_config(data)
     if cfg.base_config is not None:
         base = Path(cfg.base_config)
-        if not base.is_absolute():
+        if path is not None and not base.is_absolute():
             base = Path(path).parent / base
         jq.load_config(base)  # validate now (ConfigError names its field)
         cfg.base_config = str(base)

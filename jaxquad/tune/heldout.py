@@ -1,150 +1,137 @@
-"""Held-out evaluation: tuned vs base (Table 2) gains on seeds never used for training or
-validation, over the full horizon, with paired bootstrap confidence intervals.
+"""The test evaluation: tuned vs base (Table 2) gains on seeds never used for a decision,
+nominal and with the disturbance amplitudes x each of ``heldout.scales`` (the same seeds),
+with paired bootstrap confidence intervals.
 
 ``tracking_improvement = 1 - RMS_tuned / RMS_table2`` where ``RMS`` is the root of the mean
-over held-out seeds of ``ms_x + ms_y + ms_z`` over ``heldout.window`` (an RMS ratio; positive
-is better). The same ratio is reported for each loss term (``1 - term_tuned / term_table2``).
+over the seeds of ``ms_z + ms_x + ms_y`` over ``heldout.window`` (positive is better);
+``chattering_ratio`` u1..u4 is the ratio of the seed-mean chattering indices;
+``chattering_ratio_per_seed`` their seed-by-seed ratio (median, p95, max, seeds above 1
+and 2). The per-seed numbers behind every summary are written beside it
+(``heldout_seeds.csv``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-import jaxquad as jq
-from jaxquad.tune.loss import POS, TERMS, loss_terms
+from jaxquad.tune.objective import POS
 
-__all__ = ["evaluate_heldout", "summarise"]
+__all__ = ["evaluate_heldout", "summarise", "per_seed_rows", "SEED_COLUMNS"]
+
+SEED_COLUMNS = (
+    "scale", "seed", "set", "ms_z", "ms_x", "ms_y",
+    "chattering_u1", "chattering_u2", "chattering_u3", "chattering_u4", "diverged",
+)  # fmt: skip
 
 
-def evaluate_heldout(cfg, problem, gains_list, progress=None) -> dict:
-    """Metrics (G, S, ...) as NumPy of the gain sets ``gains_list`` on the held-out seeds,
-    in chunks of ``heldout.chunk`` seeds (one compiled program)."""
+def evaluate_heldout(cfg, problem, theta, chunk: int | None = None) -> dict:
+    """``{scale: (tuned, base)}`` metrics (leaves (S, ...), float64) of the log-gains
+    ``theta`` and the base gains on the test seeds, nominal (scale 1) and stressed.
+    ``theta = None``: the base gains themselves (both rows)."""
     h = cfg.heldout
-    T = h.duration
-    windows = ((0.0, T), tuple(h.window)) if tuple(h.window) != (0.0, T) else ((0.0, T),)
-    sim = jq.SimConfig(dt=cfg.train.dt, duration=T, windows=windows)
-    seeds = np.arange(h.seed_start, h.seed_start + h.seeds, dtype=np.int32)
-    gains = jq.stack_gains(gains_list)
-    parts = []
-    for c in range(0, len(seeds), h.chunk):
-        chunk = seeds[c : c + h.chunk]
-        pad = np.concatenate([chunk, np.full(h.chunk - len(chunk), chunk[-1], np.int32)])
-        m = jq.evaluate(
-            problem.controller,
-            problem.params,
-            problem.scenario,
-            pad,
-            gains,
-            family=problem.family,
-            cfg=sim,
-        )
-        parts.append(
-            {k: np.asarray(v, np.float64)[:, : len(chunk)] for k, v in m._asdict().items()}
-        )
-        if progress is not None:
-            progress(c + len(chunk), len(seeds))
-    out = {k: np.concatenate([p[k] for p in parts], 1) for k in parts[0]}
-    out["seeds"] = seeds
-    out["windows"] = windows
+    seeds = h.seed_start + np.arange(h.seeds, dtype=np.int32)
+    scales = [1.0, *h.scales]
+    sd = np.concatenate([seeds] * len(scales))
+    sc = np.repeat(np.asarray(scales, np.float64), len(seeds))
+    th = problem.theta0 if theta is None else theta
+    m, b = problem.forward(np.asarray(th)[None], sd, sc, "heldout", chunk)
+    out = {}
+    for k, s in enumerate(scales):
+        sl = slice(k * len(seeds), (k + 1) * len(seeds))
+        tuned = {n: v[0, sl] for n, v in m.items()}
+        base = {n: v[sl] for n, v in b.items()}
+        out[s] = (base, base) if theta is None else (tuned, base)
     return out
 
 
-def _ci(stat, n, B, ci, rng):
+def _ci(stat, n, B, level, rng):
+    """Percentile interval of ``stat(idx)`` over ``B`` paired resamples of ``n`` seeds,
+    and the number of resamples whose statistic was not finite (never silently dropped:
+    the interval is then NaN)."""
     idx = rng.integers(0, n, size=(B, n))
     boots = np.array([stat(i) for i in idx])
-    boots = boots[np.isfinite(boots)]
-    if boots.size == 0:
-        return [float("nan"), float("nan")]
-    a = (1 - ci) / 2
-    return [float(np.quantile(boots, a)), float(np.quantile(boots, 1 - a))]
+    bad = int(np.sum(~np.isfinite(boots)))
+    if bad:
+        return [float("nan"), float("nan")], bad
+    a = (1 - level) / 2
+    return [float(np.quantile(boots, a)), float(np.quantile(boots, 1 - a))], 0
 
 
-def summarise(cfg, problem, m: dict, names=("tuned", "table2")) -> dict:
-    """``heldout.json``: improvement with its bootstrap CI, per-term improvements,
-    chattering ratios u1..u4 (of the seed means, and their spread seed by seed), divergence
-    counts, per-axis RMS per window."""
-    h, S = cfg.heldout, m["ms"].shape[1]
-    w = len(m["windows"]) - 1  # the tracking window
-    pos_ms = m["ms"][:, :, w][..., POS].sum(-1)  # (2, S)
-    rng = np.random.default_rng(cfg.seed)
+def _section(tuned, base, h, rng) -> dict:
+    pos = np.stack([tuned["ms"][:, 0][:, POS].sum(-1), base["ms"][:, 0][:, POS].sum(-1)])
+    S = pos.shape[1]
 
-    def impr(i, a=pos_ms):
-        return 1 - np.sqrt(a[0, i].mean() / a[1, i].mean())
+    def impr(i):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return 1 - np.sqrt(pos[0, i].mean() / pos[1, i].mean())
 
-    terms = {k: np.asarray(v) for k, v in loss_terms(_per_seed(m), problem.weights, w).items()}
-    per_term = {}
-    for t in (*TERMS, "total"):
-        pair = terms[t].reshape(2, S)
-        den = pair[1].mean()
-        ratio = lambda i, p=pair: 1 - p[0, i].mean() / p[1, i].mean()  # noqa: E731
-        val = 1 - pair[0].mean() / den if den > 0 else float("nan")
-        per_term[t] = {
-            "tuned": float(pair[0].mean()),
-            "table2": float(pair[1].mean()),
-            "improvement": float(val),
-            "ci": _ci(ratio, S, h.bootstrap, h.ci, rng) if den > 0 else [float("nan")] * 2,
-        }
-    chat = m["chattering"][:, :, w].mean(1)  # (2, 4)
-    rms = {}
-    for j, (t0, t1) in enumerate(m["windows"]):
-        rms[f"{t0:g}-{t1:g}"] = {
-            n: {a: float(np.sqrt(m["ms"][g, :, j, i].mean())) for i, a in enumerate(jq.AXES)}
-            for g, n in enumerate(names)
-        }
-    chat_all = {
-        f"{t0:g}-{t1:g}": {
-            n: {f"u{i + 1}": float(m["chattering"][g, :, j, i].mean()) for i in range(4)}
-            for g, n in enumerate(names)
-        }
-        for j, (t0, t1) in enumerate(m["windows"])
-    }
-    return {
-        "seeds": [int(m["seeds"][0]), int(m["seeds"][-1]) + 1],
-        "n_seeds": int(S),
-        "duration": h.duration,
-        "window": list(m["windows"][w]),
-        "tracking_improvement": float(impr(np.arange(S))),
-        "tracking_improvement_ci": _ci(impr, S, h.bootstrap, h.ci, rng),
-        "ci_level": h.ci,
-        "position_rms": {n: float(np.sqrt(pos_ms[g].mean())) for g, n in enumerate(names)},
-        "loss_terms": per_term,
-        "chattering_ratio": {
-            f"u{i + 1}": float(chat[0, i] / chat[1, i]) if chat[1, i] > 0 else float("nan")
-            for i in range(4)
-        },
-        "chattering_ratio_per_seed": _per_seed_ratio(m["chattering"][:, :, w]),
-        "diverged": {n: int(m["diverged"][g].sum()) for g, n in enumerate(names)},
-        "rms": rms,
-        "chattering": chat_all,
-    }
-
-
-def _per_seed_ratio(chattering) -> dict:
-    """Per input, the distribution over held-out seeds of tuned / Table 2 chattering index
-    on the same seed (``chattering`` (2, S, 4)): median, P95, worst, and how many seeds are
-    above 1 and above 2. A seed-mean ratio is dominated by its worst seeds; this shows them."""
+    ci, bad = _ci(impr, S, h.bootstrap, h.ci, rng)
+    ch = np.stack([tuned["chattering"][:, 0], base["chattering"][:, 0]])  # (2, S, 4)
+    mean = ch.mean(1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        r = chattering[0] / chattering[1]  # (S, 4)
-    out = {}
-    for i in range(4):
-        ri = r[:, i][np.isfinite(r[:, i])]
-        if ri.size == 0:
-            out[f"u{i + 1}"] = None
-            continue
-        out[f"u{i + 1}"] = {
-            "median": float(np.median(ri)),
-            "p95": float(np.quantile(ri, 0.95)),
-            "max": float(ri.max()),
-            "seeds_above_1": int(np.sum(ri > 1)),
-            "seeds_above_2": int(np.sum(ri > 2)),
-        }
+        r = ch[0] / ch[1]
+    per_seed = {}
+    for j in range(4):
+        rj = r[:, j][np.isfinite(r[:, j])]
+        per_seed[f"u{j + 1}"] = None if rj.size == 0 else {
+            "median": float(np.median(rj)),
+            "p95": float(np.quantile(rj, 0.95)),
+            "max": float(rj.max()),
+            "seeds_above_1": int(np.sum(rj > 1)),
+            "seeds_above_2": int(np.sum(rj > 2)),
+            "seeds_above_3": int(np.sum(rj > 3)),
+        }  # fmt: skip
+    return {
+        "tracking_improvement": float(impr(np.arange(S))),
+        "tracking_improvement_ci": ci,
+        "bootstrap_nonfinite": bad,
+        "position_rms": {
+            "tuned": float(np.sqrt(pos[0].mean())),
+            "table2": float(np.sqrt(pos[1].mean())),
+        },
+        "position_rms_p95": {
+            "tuned": float(np.quantile(np.sqrt(pos[0]), 0.95)),
+            "table2": float(np.quantile(np.sqrt(pos[1]), 0.95)),
+        },
+        "chattering_ratio": {
+            f"u{j + 1}": float(mean[0, j] / mean[1, j]) if mean[1, j] > 0 else float("nan")
+            for j in range(4)
+        },
+        "chattering_ratio_per_seed": per_seed,
+        "diverged": {"tuned": int(tuned["diverged"].sum()), "table2": int(base["diverged"].sum())},
+        "rms_axis": {
+            n: {a: float(np.sqrt(d["ms"][:, 0, i].mean())) for i, a in zip(POS, "zxy", strict=True)}
+            for n, d in (("tuned", tuned), ("table2", base))
+        },
+    }
+
+
+def summarise(cfg, evals: dict) -> dict:
+    """``heldout.json``: the nominal section at the top level, ``stressed`` per scale."""
+    h = cfg.heldout
+    rng = np.random.default_rng(cfg.seed)
+    scales = list(evals)
+    top = _section(*evals[scales[0]], h, rng)
+    out = {
+        "seeds": [h.seed_start, h.seed_start + h.seeds],
+        "n_seeds": h.seeds,
+        "duration": h.duration,
+        "window": list(h.window),
+        "ci_level": h.ci,
+        **top,
+        "stressed": {f"x{s:g}": _section(*evals[s], h, rng) for s in scales[1:]},
+    }
     return out
 
 
-def _per_seed(m):
-    """Metrics (2, S, ...) -> (2 S, 1, ...): loss_terms' seed mean becomes per seed."""
-    return {
-        k: v.reshape((-1, 1, *v.shape[2:]))
-        for k, v in m.items()
-        if k in ("ms", "effort", "du_ms", "chattering", "divergence_penalty")
-    }
+def per_seed_rows(cfg, evals: dict) -> list[list]:
+    """Rows of ``heldout_seeds.csv`` (:data:`SEED_COLUMNS`): every test seed, scale and set."""
+    h = cfg.heldout
+    seeds = h.seed_start + np.arange(h.seeds)
+    rows = []
+    for s, pair in evals.items():
+        for name, d in zip(("tuned", "table2"), pair, strict=True):
+            ms, ch = d["ms"][:, 0], d["chattering"][:, 0]
+            for k, seed in enumerate(seeds):
+                rows.append([s, int(seed), name, *ms[k, POS], *ch[k], int(bool(d["diverged"][k]))])
+    return rows

@@ -8,10 +8,17 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxquad.control.params import AXES
 from jaxquad.files import atomic_savefig, atomic_write, write_json
-from jaxquad.tune.loss import TERMS
 
-__all__ = ["atomic_write", "gains_toml", "write_csv", "write_json", "loss_figure", "heldout_figure"]
+__all__ = [
+    "atomic_write",
+    "gains_toml",
+    "heldout_figure",
+    "progress_figure",
+    "write_csv",
+    "write_json",
+]
 
 
 def _num(x: float) -> str:
@@ -30,63 +37,97 @@ def gains_toml(controller: str, gains, header: str = "") -> str:
 
 
 def write_csv(path: Path, columns, rows) -> None:
-    ints = {"iteration", "start"}
+    """CSV of ``rows`` (sequences in the order of ``columns``): integers as integers, other
+    numbers by their shortest round-trip repr, strings quoted when they hold a comma."""
     body = [",".join(columns)]
     for r in rows:
-        cells = (str(int(v)) if c in ints else _num(v) for c, v in zip(columns, r, strict=True))
+        cells = []
+        for v in r:
+            if isinstance(v, str):
+                cells.append(f'"{v}"' if "," in v or '"' in v else v)
+            elif isinstance(v, bool | np.bool_ | int | np.integer):
+                cells.append(str(int(v)))
+            else:
+                cells.append(_num(v))
         body.append(",".join(cells))
     atomic_write(path, "\n".join(body) + "\n")
 
 
-def loss_figure(path: Path, columns, rows, gain_names, base=None) -> None:
-    """Loss terms and gains (relative to ``base``, default iteration 0) per iteration, of the
-    start best on the latest validation (dotted lines: that start changes)."""
+def progress_figure(path: Path, history: list, validated: list, space, base, limit) -> None:
+    """What a run did and what bound it: the training risk per generation and every
+    validated set's (filled: feasible, open: a limit failed); each constrained input's
+    validation chattering ratio against its limit; the favourite's gains / base, one panel
+    per field with its axes labelled."""
     from matplotlib.figure import Figure
 
-    col = {c: i for i, c in enumerate(columns)}
-    it = rows[:, col["iteration"]]
-    fig = Figure(figsize=(11, 4.2), layout="constrained")
-    ax1, ax2 = fig.subplots(1, 2)
-    for t in (*TERMS, "total", "val_total"):
-        y = rows[:, col[t]]
-        if np.any(y > 0):
-            ax1.semilogy(it, np.where(y > 0, y, np.nan), label=t, lw=2 if "total" in t else 1)
-    ax1.set(xlabel="iteration", ylabel="loss (best start)", title="loss terms")
+    fields = list(dict.fromkeys(f for f, _ in space.entries))
+    ncol = max(2, -(-len(fields) // 2))
+    fig = Figure(figsize=(4 * ncol, 8.4), layout="constrained")
+    grid = fig.add_gridspec(3, ncol)
+    ax1 = fig.add_subplot(grid[0, : ncol // 2 or 1])
+    ax2 = fig.add_subplot(grid[0, ncol // 2 or 1 :])
+    gen = np.array([h["generation"] for h in history]) + 1
+    ax1.plot(
+        gen, [h["best_f"] for h in history], lw=0.8, color="0.5", label="training (best feasible)"
+    )
+    if validated:
+        vg = np.array([v["generation"] for v in validated])
+        vf = np.array([v["f"] for v in validated])
+        ok = np.array([v["feasible"] for v in validated])
+        ax1.plot(vg[ok], vf[ok], "o", color="C0", label="validation, feasible")
+        ax1.plot(vg[~ok], vf[~ok], "o", mfc="none", color="C3", label="validation, a limit fails")
+        for j, (u, lim) in enumerate(limit.items()):
+            r = np.array([v[f"ratio_{u}"] for v in validated])
+            ax2.plot(vg, r, "o-", ms=3, lw=0.6, color=f"C{j}", label=f"{u} seed-mean ratio")
+            ax2.axhline(lim, color=f"C{j}", ls=":", lw=1)
+    ax1.set(xlabel="generation", ylabel="log risk of position ms", title="objective")
     ax1.legend(fontsize=7)
-    start = rows[:, col["start"]]
-    for ax in (ax1, ax2):
-        for x in it[1:][np.diff(start) != 0]:
-            ax.axvline(x - 0.5, color="0.6", ls=":", lw=1)
-    for j, g in enumerate(gain_names):
-        y = rows[:, col[g]]
-        ax2.semilogy(it, y / (base[j] if base is not None else y[0]), label=g, lw=1)
-    ref = "base (Table 2)" if base is not None else "iteration 0"
-    ax2.set(xlabel="iteration", ylabel=f"gain / {ref}", title="gains of the best start")
-    if len(gain_names) <= 18:
-        ax2.legend(fontsize=6, ncol=2)
+    ax2.set(
+        xlabel="generation",
+        ylabel="chattering index / base's",
+        title="validation: chattering vs limit (dotted)",
+    )
+    ax2.legend(fontsize=7)
+    th = np.array([h["theta"] for h in history])
+    for k, f in enumerate(fields):
+        ax = fig.add_subplot(grid[1 + k // ncol, k % ncol])
+        for j, (ff, i) in enumerate(space.entries):
+            if ff == f:
+                ax.semilogy(gen, np.exp(th[:, j] - base[j]), lw=1, label=AXES[i])
+        ax.axhline(1, color="0.6", lw=0.6)
+        ax.set(xlabel="generation", ylabel=f"{f} / base", title=f)
+        ax.legend(fontsize=6, ncol=3)
     atomic_savefig(path, fig)
 
 
-def heldout_figure(path: Path, m: dict, summary: dict, names=("tuned", "table2")) -> None:
+def heldout_figure(path: Path, evals: dict, summary: dict) -> None:
+    """Per-seed position RMS of tuned vs Table 2 at each amplitude scale (box plots, with
+    the improvement and its interval), and the seed-mean chattering per input (nominal)."""
     from matplotlib.figure import Figure
 
-    w = len(m["windows"]) - 1
-    pos = np.sqrt(m["ms"][:, :, w][..., [0, 4, 5]].sum(-1))  # (2, S)
     fig = Figure(figsize=(11, 4.2), layout="constrained")
     ax1, ax2 = fig.subplots(1, 2)
-    ax1.boxplot([pos[0], pos[1]], tick_labels=list(names), showmeans=True)
+    data, labels = [], []
+    for s, (tuned, base) in evals.items():
+        for name, d in (("tuned", tuned), ("Table 2", base)):
+            data.append(1e3 * np.sqrt(d["ms"][:, 0][:, [0, 4, 5]].sum(-1)))
+            labels.append(f"{name}\nx{s:g}")
+    ax1.boxplot(data, tick_labels=labels, showmeans=True)
     t0, t1 = summary["window"]
     ti, ci = summary["tracking_improvement"], summary["tracking_improvement_ci"]
     ax1.set(
-        ylabel=f"position RMS over [{t0:g}, {t1:g}] s (m)",
-        title=f"held-out seeds (n={pos.shape[1]}): improvement {ti:.1%} [{ci[0]:.1%}, {ci[1]:.1%}]",
+        yscale="log",
+        ylabel=f"position RMS over [{t0:g}, {t1:g}] s (mm)",
+        title=f"test seeds (n={summary['n_seeds']}), nominal: {ti:.1%} [{ci[0]:.1%}, {ci[1]:.1%}]",
     )
+    ax1.tick_params(axis="x", labelsize=7)
     ax1.title.set_fontsize(9)
-    chat = m["chattering"][:, :, w].mean(1)
+    tuned, base = evals[min(evals)]
+    chat = np.stack([tuned["chattering"][:, 0].mean(0), base["chattering"][:, 0].mean(0)])
     x = np.arange(4)
-    ax2.bar(x - 0.2, chat[0], 0.4, label=names[0])
-    ax2.bar(x + 0.2, chat[1], 0.4, label=names[1])
+    ax2.bar(x - 0.2, chat[0], 0.4, label="tuned")
+    ax2.bar(x + 0.2, chat[1], 0.4, label="Table 2")
     ax2.set_xticks(x, [f"u{i + 1}" for i in range(4)])
-    ax2.set(yscale="log", ylabel="chattering index (TV / s)", title="mean chattering per input")
+    ax2.set(yscale="log", ylabel="chattering index (TV / s)", title="seed-mean chattering, nominal")
     ax2.legend()
     atomic_savefig(path, fig)

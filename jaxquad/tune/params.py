@@ -54,14 +54,16 @@ class GainSpace(NamedTuple):
 
 
 def gain_space(cfg, base) -> GainSpace:
-    """The :class:`GainSpace` of a :class:`~jaxquad.tune.config.TuneConfig` around ``base``."""
+    """The :class:`GainSpace` of a :class:`~jaxquad.tune.config.TuneConfig` around ``base``:
+    each entry within ``box`` x its base value and the field's absolute ``bounds``."""
     entries, lo, hi = [], [], []
     for f, axes in cfg.variables.items():
         idx = range(6) if axes == "all" else [jq.AXES.index(a) for a in axes]
         b = cfg.bounds.get(f, (0.0, np.inf))
         cap = 1.0 if (cfg.controller == "ptcm" and f == "N") else np.inf
         for i in idx:
+            g = float(getattr(base, f)[i])
             entries.append((f, i))
-            lo.append(np.log(b[0]) if b[0] > 0 else -np.inf)
-            hi.append(np.log(min(b[1], cap)))
+            lo.append(np.log(max(b[0], g * cfg.box[0])))
+            hi.append(np.log(min(b[1], g * cfg.box[1], cap)))
     return GainSpace(tuple(entries), np.array(lo), np.array(hi))

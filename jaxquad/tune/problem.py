@@ -1,127 +1,207 @@
-"""The tuning problem: controller, base gains, family, training rollout, loss, as jitted
-functions of the log-gains ``theta`` (K, n) of K starts (one compiled program, K x S lanes)."""
+"""The tuning problem's evaluations on the public batched evaluation
+(:func:`jaxquad.sim.evaluate_pairs`): gain sets (log-gains ``theta``) x draws (a seed and
+an amplitude scale), forward or with the gradient of the augmented Lagrangian.
+
+A draw ``(seed, scale)`` is the family's scenario of ``seed`` with the amplitude ranges
+:data:`~jaxquad.tune.config.STRESS_SCALED` times ``scale`` (traced: one program for every
+scale). The base gains run on the same draws as every candidate, in the same program, as
+exact values (not ``exp(log(gain))``). On CPU the lanes are split into equal chunks called
+from one thread per core on one compiled program (XLA:CPU runs calls from several threads
+side by side); a lane's numbers do not depend on the others, so the split changes nothing.
+"""
 
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import jaxquad as jq
-from jaxquad.tune.loss import channel_losses, loss_terms, weights
+from jaxquad.sim import evaluate_pairs
+from jaxquad.tune.config import STRESS_SCALED, TuneConfig
+from jaxquad.tune.objective import lagrangian
 from jaxquad.tune.params import GainSpace, gain_space
 
-__all__ = [
-    "Problem",
-    "base_chattering",
-    "chattering_allowance",
-    "make_problem",
-    "objective",
-    "search_problem",
-    "with_loss",
-]
+__all__ = ["Problem", "make_problem", "draw_ranges"]
+
+
+def draw_ranges(ranges, scales):
+    """Per-draw :class:`~jaxquad.plant.family.FamilyRanges` (leaves (L, ...)): ``ranges``
+    with the amplitude ranges times ``scales`` (L,)."""
+    scaled = {f: getattr(ranges, f)[None] * scales[:, None] for f in STRESS_SCALED}
+    rest = {
+        f: jnp.broadcast_to(v, (scales.shape[0], *v.shape))
+        for f, v in ranges._asdict().items()
+        if f not in STRESS_SCALED
+    }
+    return ranges._replace(**scaled, **rest)
+
+
+def _gains(space: GainSpace, base, thetas, is_base):
+    """Gains (leaves (L, 6)): ``base`` where ``is_base``, else ``from_log(theta)``."""
+    g = space.from_log(thetas, base)
+    return jax.tree.map(lambda a, b: jnp.where(is_base[:, None], b[None], a), g, base)
 
 
 class Problem(NamedTuple):
+    cfg: TuneConfig
     controller: object
-    params: object  # gains (the base, Table 2 unless base_config) + design
+    params: object  # base gains + design
     scenario: object
     space: GainSpace
     family: jq.DisturbanceFamily
-    sim: jq.SimConfig  # training rollout (one window: the loss window)
-    weights: dict
     dtype: object
-    val_sim: jq.SimConfig  # validation rollout (forward only)
-    tv_relative: bool = False  # tv_free is a ratio to the base gains' chattering index
-    tv_per_seed: bool = False  # ... on each seed: the allowance is (S, 4), the hinge per seed
+    workers: int  # threads calling the forward program (cores on CPU, 1 elsewhere)
+
+    @property
+    def theta0(self) -> np.ndarray:
+        return self.space.to_log(self.params.gains)
+
+    def sim(self, section: str, remat: bool = False) -> jq.SimConfig:
+        s = getattr(self.cfg, section)
+        dt = self.cfg.train.dt
+        n = int(round(s.duration / dt))
+        block = self.cfg.gradient.remat_block
+        block = max(1, int(math.sqrt(n))) if block is None else block
+        return jq.SimConfig(
+            dt=dt,
+            duration=s.duration,
+            windows=(tuple(s.window),),
+            remat=remat,
+            remat_block=block if remat and 1 < block < n else 0,
+        )
+
+    def chunk(self, n_lanes: int) -> int:
+        """Lanes per call for ``n_lanes`` lanes: one call per worker, in steps of 8."""
+        per = -(-n_lanes // min(self.workers, n_lanes))
+        return -(-per // 8) * 8
+
+    def forward(self, thetas, seeds, scales, section: str = "train", chunk: int | None = None):
+        """Metrics (numpy float64, leaves (P, S, ...)) of the sets ``thetas`` (P, n) and
+        the base gains' (leaves (S, ...)) on the draws ``(seeds, scales)`` (S,), in calls
+        of ``chunk`` lanes (default :meth:`chunk`; a fixed chunk reuses one program)."""
+        thetas = np.asarray(thetas, np.float64)
+        P, S = len(thetas), len(seeds)
+        sets = np.concatenate([thetas, np.zeros((1, self.space.size))])
+        is_base = np.repeat(np.arange(P + 1) == P, S)
+        th = np.repeat(sets, S, 0)
+        sd = np.tile(np.asarray(seeds, np.int32), P + 1)
+        sc = np.tile(np.asarray(scales, np.float64), P + 1)
+        L = len(sd)
+        per = self.chunk(L) if chunk is None else chunk
+        n_calls = -(-L // per)
+        idx = np.concatenate([np.arange(L), np.full(n_calls * per - L, L - 1)])
+        W = min(self.workers, n_calls)
+        structure = self.family.structure
+        fn = _forward_program(self.controller, structure, self.sim(section), self.space)
+        ranges = self.family.ranges(self.dtype)
+
+        def call(w):
+            i = idx[w * per : (w + 1) * per]
+            m = fn(
+                self.params,
+                self.scenario,
+                ranges,
+                jnp.asarray(th[i], self.dtype),
+                jnp.asarray(sd[i]),
+                jnp.asarray(sc[i], self.dtype),
+                jnp.asarray(is_base[i]),
+            )
+            return jax.tree.map(lambda a: np.asarray(a, np.float64), m._asdict())
+
+        if W == 1:
+            parts = [call(c) for c in range(n_calls)]
+        else:
+            with ThreadPoolExecutor(W) as pool:
+                parts = list(pool.map(call, range(n_calls)))
+        m = {k: np.concatenate([p[k] for p in parts])[:L] for k in parts[0]}
+        m = {k: v.reshape(P + 1, S, *v.shape[1:]) for k, v in m.items()}
+        return {k: v[:P] for k, v in m.items()}, {k: v[P] for k, v in m.items()}
+
+    def value_and_grad(self, theta, seeds, scales, base, nominal, lam, mu):
+        """``(loss, g (4,), grad (n,))`` of :func:`~jaxquad.tune.objective.lagrangian` for
+        one set ``theta`` (n,) on the draws, against the base gains' metrics ``base``
+        (from :meth:`forward` on the same draws)."""
+        sim, obj = self.sim("train", True), self.cfg.objective
+        fn = _grad_program(self.controller, self.family.structure, sim, self.space, obj)
+        loss, g, grad = fn(
+            self.params,
+            self.scenario,
+            self.family.ranges(self.dtype),
+            jnp.asarray(theta, self.dtype),
+            jnp.asarray(np.asarray(seeds, np.int32)),
+            jnp.asarray(scales, self.dtype),
+            {k: jnp.asarray(base[k], self.dtype) for k in ("chattering",)},
+            jnp.asarray(nominal),
+            jnp.asarray(lam, self.dtype),
+            jnp.asarray(mu, self.dtype),
+        )
+        return float(loss), np.asarray(g, np.float64), np.asarray(grad, np.float64)
 
 
-def make_problem(cfg) -> Problem:
-    """Build the :class:`Problem` of a :class:`~jaxquad.tune.config.TuneConfig`."""
+_PROGRAMS: dict = {}
+
+
+def _space_key(space: GainSpace):
+    return (space.entries, space.log_lo.tobytes(), space.log_hi.tobytes())
+
+
+def _forward_program(controller, structure, sim, space):
+    key = ("forward", controller, structure, sim, _space_key(space))
+    if key not in _PROGRAMS:
+
+        @jax.jit
+        def fn(params, scenario, ranges, thetas, seeds, scales, is_base):
+            gains = _gains(space, params.gains, thetas, is_base)
+            r = draw_ranges(ranges, scales)
+            return evaluate_pairs(
+                controller, params, scenario, seeds, gains, ranges=r, family=structure, cfg=sim
+            )
+
+        _PROGRAMS[key] = fn
+    return _PROGRAMS[key]
+
+
+def _grad_program(controller, structure, sim, space, obj):
+    key = ("grad", controller, structure, sim, _space_key(space), obj.model_dump_json())
+    if key not in _PROGRAMS:
+
+        def loss(theta, params, scenario, ranges, seeds, scales, base, nominal, lam, mu):
+            S = seeds.shape[0]
+            th = jnp.broadcast_to(theta, (S, theta.shape[0]))
+            gains = _gains(space, params.gains, th, jnp.zeros(S, bool))
+            r = draw_ranges(ranges, scales)
+            m = evaluate_pairs(
+                controller, params, scenario, seeds, gains, ranges=r, family=structure, cfg=sim
+            )
+            return lagrangian(m._asdict(), base, nominal, obj, lam, mu)
+
+        @jax.jit
+        def fn(params, scenario, ranges, theta, seeds, scales, base, nominal, lam, mu):
+            vg = jax.value_and_grad(loss, has_aux=True)
+            (val, g), grad = vg(
+                theta, params, scenario, ranges, seeds, scales, base, nominal, lam, mu
+            )
+            return val, g, grad
+
+        _PROGRAMS[key] = fn
+    return _PROGRAMS[key]
+
+
+def make_problem(cfg: TuneConfig) -> Problem:
+    """The :class:`Problem` of a configuration. A ``float64`` configuration needs
+    ``jax_enable_x64`` switched on by the caller (the CLI does)."""
     if cfg.dtype == "float64" and not jax.config.jax_enable_x64:
-        jax.config.update("jax_enable_x64", True)  # entry-point choice, before any array
+        raise ValueError("dtype = 'float64' needs jax_enable_x64 (jaxquad.enable_x64_if_needed)")
     ctrl, params, scenario = jq.make(cfg.controller, config=cfg.base_config, dtype=cfg.dtype)
-    t = cfg.train
-    n = int(round(t.duration / t.dt))
-    block = t.remat_block if t.remat_block is not None else max(1, int(math.sqrt(n)))
-    sim = jq.SimConfig(
-        dt=t.dt,
-        duration=t.duration,
-        windows=(cfg.train_window,),
-        remat=True,
-        remat_block=block if 1 < block < n else 0,
-    )
     dtype = jnp.float64 if cfg.dtype == "float64" else jnp.float32
-    val_sim = jq.SimConfig(
-        dt=t.dt, duration=cfg.validation_duration, windows=(cfg.validation_window,)
-    )
-    space, family = gain_space(cfg, params.gains), cfg.disturbance_family()
-    problem = Problem(ctrl, params, scenario, space, family, sim, None, dtype, val_sim)
-    return with_loss(problem, cfg.loss)
-
-
-def with_loss(problem: Problem, loss_cfg) -> Problem:
-    """``problem`` with the weights and chattering-hinge flags of a ``[loss]`` section."""
-    w = weights(loss_cfg, problem.dtype)
-    return problem._replace(
-        weights=w, tv_relative=loss_cfg.tv_relative, tv_per_seed=loss_cfg.tv_per_seed
-    )
-
-
-def search_problem(cfg, problem: Problem) -> Problem:
-    """``problem`` with the loss of ``random.loss`` (the loss random search ranks its sets
-    by), or ``problem`` itself when that is not set."""
-    return problem if cfg.random.loss is None else with_loss(problem, cfg.random.loss)
-
-
-def base_chattering(problem: Problem, params, scenario, seeds, sim=None, per_seed=False):
-    """(4,) the base gains' seed-mean chattering index of u1..u4 on ``seeds`` over the first
-    window of ``sim`` (default the training rollout); forward only, no gradient.
-    ``per_seed``: the index of each seed instead, (S, 4)."""
-    base = jax.tree.map(lambda a: a[None], params.gains)
-    m0 = jq.evaluate(
-        problem.controller, params, scenario, seeds, base, family=problem.family,
-        cfg=problem.sim if sim is None else sim,
-    )  # fmt: skip
-    c = jax.lax.stop_gradient(m0["chattering"][0, :, 0])
-    return c if per_seed else jnp.mean(c, 0)
-
-
-def chattering_allowance(problem: Problem, params, scenario, seeds, sim=None):
-    """(4,) the chattering index allowed per input before ``rho_tv`` applies: ``tv_free``,
-    or with ``problem.tv_relative`` ``tv_free`` x :func:`base_chattering` on ``seeds`` (one
-    forward rollout of the base gains); with ``problem.tv_per_seed`` that per seed, (S, 4)
-    (:func:`~jaxquad.tune.loss.loss_terms` then applies the hinge seed by seed)."""
-    tv_free = problem.weights["tv_free"]
-    if not problem.tv_relative:
-        return tv_free
-    return tv_free * base_chattering(
-        problem, params, scenario, seeds, sim, per_seed=problem.tv_per_seed
-    )
-
-
-def objective(
-    problem: Problem, params, scenario, theta, seeds, channels=False, sim=None, tv_free=None
-):
-    """``(sum_k total_k, terms)``: the loss terms (each (K,)) of the K starts ``theta``
-    (K, n) on the training ``seeds`` (S,); differentiable in ``theta``. ``channels``: also
-    ``terms["channels"]`` (K, 4), the loss split by input channel
-    (:func:`~jaxquad.tune.loss.channel_losses`). ``sim``: another rollout than
-    ``problem.sim`` (validation). ``tv_free``: :func:`chattering_allowance` of these seeds
-    when the caller already has it (computed here otherwise)."""
-    sim = problem.sim if sim is None else sim
-    if tv_free is None:
-        tv_free = chattering_allowance(problem, params, scenario, seeds, sim)
-    gains = problem.space.from_log(theta, params.gains)
-    m = jq.evaluate(
-        problem.controller, params, scenario, seeds, gains, family=problem.family, cfg=sim
-    )
-    w = dict(problem.weights, tv_free=tv_free)
-    terms = loss_terms(m, w)
-    terms["diverged"] = jnp.sum(m["diverged"], 1)
-    terms["chattering_seed"] = m["chattering"][:, :, 0]  # (K, S, 4) each seed's index
-    if channels:
-        terms["channels"] = channel_losses(m, w)
-    return jnp.sum(terms["total"]), terms
+    space = gain_space(cfg, params.gains)
+    dev = jax.devices()[0]
+    workers = (os.cpu_count() or 1) if dev.platform == "cpu" else 1
+    workers = int(os.environ.get("JAXQUAD_TUNE_WORKERS", workers))
+    return Problem(cfg, ctrl, params, scenario, space, cfg.disturbance_family(), dtype, workers)

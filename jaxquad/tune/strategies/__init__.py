@@ -1,0 +1,28 @@
+"""Search strategies behind one ask/tell interface (:class:`~.base.Strategy`): CMA-ES
+(pycma), Sobol random search, the optax gradient loop on an augmented Lagrangian, and a
+hybrid (CMA-ES for the basin, the gradient to refine). ``make(cfg, theta0, lo, hi)``."""
+
+from jaxquad.tune.strategies.base import Ask, Strategy, Told
+from jaxquad.tune.strategies.cmaes import CMAES
+from jaxquad.tune.strategies.gradient import Gradient
+from jaxquad.tune.strategies.hybrid import Hybrid
+from jaxquad.tune.strategies.random import RandomSearch
+
+__all__ = ["Ask", "CMAES", "Gradient", "Hybrid", "RandomSearch", "Strategy", "Told", "make"]
+
+
+def make(cfg, theta0, lo, hi) -> Strategy:
+    """The strategy of ``cfg.method`` around the base log-gains ``theta0`` in the box
+    ``[lo, hi]`` (log space)."""
+    if cfg.method == "cmaes":
+        return CMAES(theta0, lo, hi, cfg.cmaes.popsize, cfg.cmaes.sigma, cfg.seed)
+    if cfg.method == "random":
+        return RandomSearch(theta0, lo, hi, cfg.random.popsize, cfg.random.box, cfg.seed)
+    g = cfg.gradient
+    grad = Gradient(
+        theta0, lo, hi, g.optimizer, g.learning_rate, g.clip_norm, g.penalty, g.dual_step
+    )
+    if cfg.method == "gradient":
+        return grad
+    cma = CMAES(theta0, lo, hi, cfg.cmaes.popsize, cfg.cmaes.sigma, cfg.seed)
+    return Hybrid(cma, grad, cfg.hybrid.switch)

@@ -1,0 +1,341 @@
+"""The tuning driver: a strategy's generations within a budget, validation, the pick,
+checkpoints.
+
+Splits (docs/tuning.md, "Honest splits"): generation g trains on fresh draws
+(:func:`train_draws`): ``train.seeds`` over the training horizon with the amplitude scales
+``train.scales`` cycled over them, and ``train.long`` over the validation horizon with the
+largest scale (their per-seed chattering and divergence enter the constraints). Every
+``validation.every`` generations the strategy's favourite and the best feasible set of
+that generation are evaluated on the fixed validation draws (``validation.seeds`` seeds,
+nominal and with the amplitudes x ``validation.scale``, over the validation horizon). The
+feasible validated sets, best first, go through the robustness screen (:func:`screen`);
+the first that passes is the result (the base gains if none does): every choice is made
+on training or validation draws. The test seeds (``heldout``) are only evaluated after
+the pick (:mod:`jaxquad.tune.heldout`).
+
+Budget: ``"Ng"`` runs N generations (the same result on every machine); a wall-clock
+budget stops before the next generation would end past it, keeping time for the final
+validation and the test evaluation (estimated from the validation calls). The checkpoint
+(``checkpoint.pkl``, atomic, at every validation) holds the generation, the strategy's
+state (its rng included), the history and the validated sets; ``--resume`` continues from
+it, so a run resumed after ``kill -9`` with a generation budget is bit-identical to an
+uninterrupted one. A resumed wall-clock run continues with the time that was left.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from jaxquad.files import atomic_write
+from jaxquad.tune import strategies
+from jaxquad.tune.config import parse_budget
+from jaxquad.tune.objective import Assessment, assess
+from jaxquad.tune.problem import Problem
+from jaxquad.tune.strategies.base import Told
+
+__all__ = [
+    "CHECKPOINT",
+    "StudyResult",
+    "failures",
+    "run_study",
+    "train_draws",
+    "validation_draws",
+]
+
+CHECKPOINT = "checkpoint.pkl"
+VAL_FIELDS = ("f", "rms", "diverged", "violation")
+
+
+class StudyResult(NamedTuple):
+    theta: np.ndarray  # (n,) the pick (the base's log-gains if no set was feasible)
+    picked: int  # row of `validated` that was picked, -1: the base gains
+    generations: int
+    history: list  # dict per generation
+    validated: list  # dict per validated set (validation.csv)
+    timings: dict  # seconds: compile, train, validation, total
+    stopped: str  # "budget", "generations", "seed range"
+    resumed_from: int | None  # the checkpoint's generation a resumed run started at
+
+
+def train_draws(cfg, gen: int):
+    """Seeds and amplitude scales of generation ``gen``'s training draws: ``(seeds (S,),
+    scales (S,))`` over the training horizon and ``(seeds (L,), scales (L,))`` over the
+    validation horizon (``train.long``, at the largest of ``train.scales``). Generation g
+    draws the seeds ``seed_start + g (S + L) + arange(S + L)``."""
+    t = cfg.train
+    S, L = t.seeds, t.long
+    seeds = (t.seed_start + gen * (S + L) + np.arange(S + L)).astype(np.int32)
+    scales = np.resize(np.asarray(t.scales, np.float64), S)
+    return (seeds[:S], scales), (seeds[S:], np.full(L, max(t.scales)))
+
+
+def validation_draws(cfg):
+    """Seeds, scales, nominal and stressed masks of the validation draws: each seed once
+    nominal and once with the amplitudes x ``validation.scale``."""
+    v = cfg.validation
+    s = v.seed_start + np.arange(v.seeds, dtype=np.int32)
+    scales = np.r_[np.ones(v.seeds), np.full(v.seeds, v.scale)]
+    nominal = scales == 1.0
+    return np.r_[s, s], scales, nominal, ~nominal if v.scale != 1.0 else nominal
+
+
+def _masks(scales):
+    nominal = scales == 1.0
+    stressed = ~nominal if (~nominal).any() else nominal
+    return nominal, stressed
+
+
+def failures(cfg, a: Assessment, k: int) -> str:
+    """Which validation limits set ``k`` fails, and by how much ("" if feasible)."""
+    o, out = cfg.objective, []
+    for j in cfg.constrained_inputs:
+        r = a.ratio[k, j]
+        if not r <= 1 + o.tolerance:
+            out.append(f"u{j + 1} seed-mean ratio {r:.4f} > {1 + o.tolerance:.4g}")
+        w = a.worst[k, j]
+        if not w <= o.max_seed_ratio:
+            out.append(f"u{j + 1} stressed seed ratio {w:.3g} > {o.max_seed_ratio:g}")
+    if a.diverged[k]:
+        out.append(f"{int(a.diverged[k])} diverged")
+    return "; ".join(out)
+
+
+def screen_draws(cfg):
+    """Seeds and scales of the robustness screen: ``validation.screen_seeds`` seeds after
+    the validation seeds, all at ``validation.scale``."""
+    v = cfg.validation
+    seeds = v.seed_start + v.seeds + np.arange(v.screen_seeds, dtype=np.int32)
+    return seeds, np.full(len(seeds), v.scale)
+
+
+def screen(cfg, problem, validated: list, order: list, chunk: int) -> int:
+    """The robustness screen: the feasible validated sets in ``order`` (best first, at most
+    ``validation.screen_candidates``; a set validated twice is screened once), four at a
+    time, on :func:`screen_draws`; a set passes when it diverges on none and chatters on
+    no draw more than ``max_seed_ratio`` x the base gains on a constrained input. Returns
+    the row of ``validated`` that passes first (-1: none); every screened row gets a
+    ``screen`` entry (passed, diverged, worst ratio per input)."""
+    seeds, scales = screen_draws(cfg)
+    stressed = np.ones(len(seeds), bool)
+    cons = list(cfg.constrained_inputs)
+    seen, todo = set(), []
+    for i in order:
+        key = validated[i]["theta"].tobytes()
+        if key not in seen:
+            seen.add(key)
+            todo.append(i)
+    todo = todo[: cfg.validation.screen_candidates]
+    for c in range(0, len(todo), 4):
+        rows = todo[c : c + 4]
+        thetas = [validated[i]["theta"] for i in rows]
+        thetas += [thetas[-1]] * (4 - len(thetas))  # one program: four sets a call
+        m, b = problem.forward(np.stack(thetas), seeds, scales, "validation", chunk)
+        a = assess(m, b, stressed, stressed, cfg.objective)
+        for k, i in enumerate(rows):
+            worst = a.worst[k]
+            passed = bool(
+                a.diverged[k] == 0 and np.all(worst[cons] <= cfg.objective.max_seed_ratio)
+            )
+            validated[i]["screen"] = {
+                "passed": passed,
+                "diverged": int(a.diverged[k]),
+                "worst": [float(w) for w in worst],
+            }
+            if passed:
+                return i
+    return -1
+
+
+def _seed_cap(cfg) -> int:
+    """Generations before the training stream would reach another split's seeds."""
+    t, starts = cfg.train, (cfg.validation.seed_start, cfg.heldout.seed_start, 2**31)
+    nxt = min(s for s in starts if s > t.seed_start)
+    return max(1, (nxt - t.seed_start) // (t.seeds + t.long))
+
+
+def _fingerprint(cfg) -> str:
+    return cfg.model_dump_json(exclude={"budget"})
+
+
+def _concat(a, b):
+    """Metrics of two sets of draws side by side (draw axis 1; the base's axis 0)."""
+    (m1, b1), (m2, b2) = a, b
+    m = {k: np.concatenate([m1[k], m2[k]], 1) for k in m1}
+    return m, {k: np.concatenate([b1[k], b2[k]], 0) for k in b1}
+
+
+def run_study(
+    cfg,
+    problem: Problem,
+    out: Path | None = None,
+    resume: bool = False,
+    progress=None,
+    started: float | None = None,
+):
+    """Run the strategy of ``cfg.method`` within ``cfg.budget``; returns a
+    :class:`StudyResult`. ``progress(gen, total, info)`` after each generation (``total``
+    an estimate with a wall-clock budget; ``info``: best feasible validation risk, the
+    seconds left)."""
+    t_start = time.perf_counter() if started is None else started
+    kind, amount = parse_budget(cfg.budget)
+    theta0 = problem.theta0
+    strat = strategies.make(cfg, theta0, problem.space.log_lo, problem.space.log_hi)
+    vs, vsc, vnom, vstr = validation_draws(cfg)
+    ckpt = None if out is None else Path(out) / CHECKPOINT
+    if resume and ckpt is not None and ckpt.exists():
+        ck = pickle.loads(ckpt.read_bytes())
+        if ck["fingerprint"] != _fingerprint(cfg):
+            from jaxquad.config import ConfigError
+
+            raise ConfigError(f"--resume: {ckpt} was written by another configuration")
+        gen, state, history, validated = ck["gen"], ck["state"], ck["history"], ck["validated"]
+        timings, spent0 = ck["timings"], ck["spent"]
+        resumed_from = gen
+    else:
+        resumed_from = None
+        gen, state, history, validated = 0, strat.init(), [], []
+        timings, spent0 = {"compile": 0.0, "train": 0.0, "validation": 0.0}, 0.0
+    cap = _seed_cap(cfg)
+    val_chunk = problem.chunk(3 * len(vs))
+    per_val = timings.get("per_validation")
+
+    def spent():
+        return spent0 + time.perf_counter() - t_start
+
+    def reserve():
+        """Seconds to keep for the last validation and the test evaluation."""
+        if per_val is None:
+            return 0.0
+        h = cfg.heldout
+        v = cfg.validation
+        test = 2 * h.seeds * (1 + len(h.scales)) * h.duration
+        scr = 5 * v.screen_seeds * v.duration * (2 if v.screen_candidates > 4 else 1) / 2
+        lanes = (test + scr) / (3 * len(vs) * v.duration)
+        return 1.25 * per_val * (1 + lanes) + 5.0  # 25 %: calls vary; 5 s: the outputs
+
+    def validate(thetas, sources):
+        nonlocal per_val
+        t1 = time.perf_counter()
+        m, b = problem.forward(np.stack(thetas), vs, vsc, "validation", val_chunk)
+        a = assess(m, b, vnom, vstr, cfg.objective)
+        dt = time.perf_counter() - t1
+        per_val = dt if per_val is None else min(per_val, dt)
+        timings["per_validation"] = per_val
+        timings["validation"] += dt
+        for k, (th, src) in enumerate(zip(thetas, sources, strict=True)):
+            validated.append(
+                {
+                    "generation": gen,
+                    "source": src,
+                    **{f: float(getattr(a, f)[k]) for f in VAL_FIELDS},
+                    **{f"ratio_u{j + 1}": float(a.ratio[k, j]) for j in range(4)},
+                    **{f"stressed_worst_u{j + 1}": float(a.worst[k, j]) for j in range(4)},
+                    "feasible": bool(a.feasible[k]),
+                    "fails": failures(cfg, a, k),
+                    "theta": np.asarray(th, np.float64),
+                }
+            )
+
+    def best_val():
+        """Validation position RMS (m, nominal draws) of the best feasible set so far."""
+        ok = [(v["f"], v["rms"]) for v in validated if v["feasible"]]
+        return min(ok)[1] if ok else float("nan")
+
+    def save():
+        if ckpt is None:
+            return
+        ck = dict(
+            fingerprint=_fingerprint(cfg), gen=gen, state=state, history=history,
+            validated=validated, timings=timings, spent=spent(),
+        )  # fmt: skip
+        atomic_write(ckpt, pickle.dumps(ck))
+
+    stopped = "budget"
+    last_gen_s = None
+    pause = float(os.environ.get("JAXQUAD_TUNE_PAUSE", "0") or 0)
+    while True:
+        if kind == "generations" and gen >= amount:
+            stopped = "generations"
+            break
+        if gen >= cap:
+            stopped = "seed range"
+            break
+        if kind == "seconds" and last_gen_s is not None:
+            if spent() + last_gen_s + reserve() > amount:
+                break
+        frac = gen / amount if kind == "generations" else min(1.0, spent() / amount)
+        t1 = time.perf_counter()
+        ask = strat.ask(state, frac)
+        (seeds, scales), (lseeds, lscales) = train_draws(cfg, gen)
+        nominal, stressed = _masks(scales)
+        short = m, b = problem.forward(ask.thetas, seeds, scales, "train")
+        if len(lseeds):
+            long = problem.forward(ask.thetas, lseeds, lscales, "validation", val_chunk)
+            m, b = _concat(short, long)
+            nominal = np.r_[nominal, np.zeros(len(lseeds), bool)]
+            stressed = np.r_[stressed, np.ones(len(lseeds), bool)]
+        a = assess(m, b, nominal, stressed, cfg.objective)
+        told = Told(a)
+        if ask.grad:
+            b_short, nom_short = short[1], _masks(scales)[0]
+            loss, g, grad = problem.value_and_grad(
+                ask.thetas[0], seeds, scales, b_short, nom_short, ask.lam, ask.mu
+            )
+            told = Told(a, loss, g, grad)
+        state = strat.tell(state, ask, told)
+        dt = time.perf_counter() - t1
+        if gen == 0 and not history:
+            timings["compile"] += dt
+        else:
+            timings["train"] += dt
+        last_gen_s = dt if last_gen_s is None or gen == 0 else 0.5 * (last_gen_s + dt)
+        feas = a.feasible
+        row = {
+            "generation": gen,
+            "feasible": int(feas.sum()),
+            "best_f": float(a.f[feas].min()) if feas.any() else float("nan"),
+            "best_rms": float(a.rms[feas].min()) if feas.any() else float("nan"),
+            "min_violation": float(a.violation.min()),
+            "loss": float("nan") if told.loss is None else told.loss,
+            **strat.describe(state),
+            "theta": strat.favourite(state).copy(),
+        }
+        history.append(row)
+        gen += 1
+        if gen % cfg.validation.every == 0:
+            fav = strat.favourite(state)
+            if feas.any():
+                best = ask.thetas[np.flatnonzero(feas)[np.argmin(a.f[feas])]]
+            else:
+                best = fav
+            validate([fav, best], ["favourite", "best of generation"])
+            save()
+        if pause:
+            time.sleep(pause)  # tests: time to kill a run between generations
+        if progress is not None:
+            left = amount - spent() if kind == "seconds" else None
+            total = amount if kind == "generations" else None
+            progress(gen, total, {"val": best_val(), "left": left, "feasible": int(feas.sum())})
+    if gen and (not validated or validated[-1]["generation"] != gen):
+        fav = strat.favourite(state)
+        validate([fav, fav], ["favourite", "favourite"])
+        validated.pop()
+        save()
+    ok = sorted(
+        (i for i, v in enumerate(validated) if v["feasible"]), key=lambda i: (validated[i]["f"], i)
+    )
+    picked = ok[0] if ok else -1
+    if ok and cfg.validation.screen_seeds:
+        t1 = time.perf_counter()
+        picked = screen(cfg, problem, validated, ok, val_chunk)
+        timings["screen"] = time.perf_counter() - t1
+    theta = validated[picked]["theta"] if picked >= 0 else theta0
+    timings["total"] = spent()
+    timings = dict(timings)
+    return StudyResult(theta, picked, gen, history, validated, timings, stopped, resumed_from)
