@@ -536,14 +536,16 @@ def f64_problem():
 
 
 def test_closed_loop_lagrangian_gradient_matches_central_differences(f64_problem):
+    """Through the program :meth:`Problem.precompile_grad` compiled (the hybrid's)."""
     p = f64_problem
     (seeds, scales), _ = train_draws(p.cfg, 0)
     nominal = scales == 1.0
+    p.precompile_grad(seeds, scales)  # the hybrid's path: compiled in the background
     theta = p.theta0 + np.array([0.3, -0.2, 0.1])
     _, base = p.forward(theta[None], seeds, scales)
     lam = np.array([0.0, 0.5, 0.5, 0.5])
     loss, g, grad = p.value_and_grad(theta, seeds, scales, base, nominal, lam, 10.0)
-    h = 1e-6
+    h = 1e-7  # the chattering index is a total variation: kinks below ~1e-6 (|du| = 0)
     fd = []
     for e in np.eye(3):
         lp = p.value_and_grad(theta + h * e, seeds, scales, base, nominal, lam, 10.0)[0]

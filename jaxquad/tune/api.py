@@ -128,8 +128,9 @@ def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals) -> None:
         tol = 1 + cfg.objective.tolerance
         limit = {u: tol for u in cfg.objective.constrained}
         outputs.progress_figure(
-            out / "progress.png", res.history, res.validated, space, problem.theta0, limit
-        )
+            out / "progress.png", res.history, res.validated, space, problem.theta0, limit,
+            res.picked,
+        )  # fmt: skip
     if summary is not None:
         outputs.write_json(out / "heldout.json", summary)
         outputs.write_csv(

@@ -100,6 +100,17 @@ def run(args) -> int:
         bar.close()
     r = res.result
     print(f"{r.generations} generations ({r.stopped}), {len(r.validated)} validated sets")
+    n_fail = sum(not v["feasible"] for v in r.validated)
+    n_screen = sum("screen" in v and not v["screen"]["passed"] for v in r.validated)
+    print(f"  {n_fail} failed a validation limit, {n_screen} failed the stress screen")
+    if r.picked >= 0:
+        v, lim = r.validated[r.picked], 1 + cfg.objective.tolerance
+        ratios = "/".join(f"{v[f'ratio_{u}']:.3f}" for u in cfg.objective.constrained)
+        print(
+            f"  pick: generation {v['generation']} ({v['source']}), validation position RMS "
+            f"{1e3 * v['rms']:.3f} mm, chattering {'/'.join(cfg.objective.constrained)} "
+            f"{ratios} x base (limit {lim:g})"
+        )
     if r.picked < 0:
         print("warning: no set was feasible on validation: the result is the base gains")
         if r.validated:

@@ -88,7 +88,7 @@ class Validation(_M):
     # many more seeds at x scale (no divergence, no per-seed ratio above max_seed_ratio);
     # the first that passes is the result. 0: off
     screen_seeds: NonNeg = 64
-    screen_candidates: PosInt = 8  # at most this many are screened (in chunks of 4)
+    screen_candidates: PosInt = 24  # at most this many are screened (in chunks of 4)
 
 
 class Heldout(_M):

@@ -53,9 +53,12 @@ def write_csv(path: Path, columns, rows) -> None:
     atomic_write(path, "\n".join(body) + "\n")
 
 
-def progress_figure(path: Path, history: list, validated: list, space, base, limit) -> None:
+def progress_figure(
+    path: Path, history: list, validated: list, space, base, limit, picked: int = -1
+) -> None:
     """What a run did and what bound it: the training risk per generation and every
-    validated set's (filled: feasible, open: a limit failed); each constrained input's
+    validated set's (filled: feasible, open: a limit failed, x: failed the stress screen,
+    star: the pick); each constrained input's
     validation chattering ratio against its limit; the favourite's gains / base, one panel
     per field with its axes labelled."""
     from matplotlib.figure import Figure
@@ -76,6 +79,11 @@ def progress_figure(path: Path, history: list, validated: list, space, base, lim
         ok = np.array([v["feasible"] for v in validated])
         ax1.plot(vg[ok], vf[ok], "o", color="C0", label="validation, feasible")
         ax1.plot(vg[~ok], vf[~ok], "o", mfc="none", color="C3", label="validation, a limit fails")
+        scr = np.array([("screen" in v) and not v["screen"]["passed"] for v in validated])
+        if scr.any():
+            ax1.plot(vg[scr], vf[scr], "x", color="k", ms=8, label="failed the stress screen")
+        if picked >= 0:
+            ax1.plot(vg[picked], vf[picked], "*", color="gold", mec="k", ms=14, label="the pick")
         for j, (u, lim) in enumerate(limit.items()):
             r = np.array([v[f"ratio_{u}"] for v in validated])
             ax2.plot(vg, r, "o-", ms=3, lw=0.6, color=f"C{j}", label=f"{u} seed-mean ratio")

@@ -123,27 +123,50 @@ class Problem(NamedTuple):
         m = {k: v.reshape(P + 1, S, *v.shape[1:]) for k, v in m.items()}
         return {k: v[:P] for k, v in m.items()}, {k: v[P] for k, v in m.items()}
 
-    def value_and_grad(self, theta, seeds, scales, base, nominal, lam, mu):
-        """``(loss, g (4,), grad (n,))`` of :func:`~jaxquad.tune.objective.lagrangian` for
-        one set ``theta`` (n,) on the draws, against the base gains' metrics ``base``
-        (from :meth:`forward` on the same draws)."""
+    def _grad_args(self, theta, seeds, scales, base, nominal, lam, mu):
         sim, obj = self.sim("train", True), self.cfg.objective
         fn = _grad_program(self.controller, self.family.structure, sim, self.space, obj)
-        loss, g, grad = fn(
+        args = (
             self.params,
             self.scenario,
             self.family.ranges(self.dtype),
             jnp.asarray(theta, self.dtype),
             jnp.asarray(np.asarray(seeds, np.int32)),
             jnp.asarray(scales, self.dtype),
-            {k: jnp.asarray(base[k], self.dtype) for k in ("chattering",)},
+            {"chattering": jnp.asarray(base["chattering"], self.dtype)},
             jnp.asarray(nominal),
             jnp.asarray(lam, self.dtype),
             jnp.asarray(mu, self.dtype),
         )
+        return fn, args
+
+    def value_and_grad(self, theta, seeds, scales, base, nominal, lam, mu):
+        """``(loss, g (4,), grad (n,))`` of :func:`~jaxquad.tune.objective.lagrangian` for
+        one set ``theta`` (n,) on the draws, against the base gains' metrics ``base``
+        (from :meth:`forward` on the same draws). Uses the program :meth:`precompile_grad`
+        compiled, if it did."""
+        fn, args = self._grad_args(theta, seeds, scales, base, nominal, lam, mu)
+        pending = _COMPILING.get(id(fn))
+        exe = pending.result() if pending is not None else fn
+        loss, g, grad = exe(*args)
         return float(loss), np.asarray(g, np.float64), np.asarray(grad, np.float64)
 
+    def precompile_grad(self, seeds, scales) -> None:
+        """Start compiling the gradient program for draws shaped like ``(seeds, scales)`` in
+        a background thread (the hybrid does, so that its gradient phase starts at once:
+        the program takes ~1-2 min to compile on 2 cores, and the CMA-ES generations go on
+        meanwhile). Same program, same numbers as compiling it on first use."""
+        S = len(seeds)
+        base = {"chattering": np.zeros((S, 1, 4))}
+        fn, args = self._grad_args(
+            self.theta0, seeds, scales, base, np.ones(S, bool), np.zeros(4), 1.0
+        )
+        if id(fn) not in _COMPILING:
+            _COMPILING[id(fn)] = _POOL.submit(lambda: fn.lower(*args).compile())
 
+
+_POOL = ThreadPoolExecutor(1, thread_name_prefix="jaxquad-compile")
+_COMPILING: dict = {}  # id(jitted program) -> Future of its compiled executable
 _PROGRAMS: dict = {}
 
 

@@ -81,11 +81,12 @@ def validation_draws(cfg):
     v = cfg.validation
     s = v.seed_start + np.arange(v.seeds, dtype=np.int32)
     scales = np.r_[np.ones(v.seeds), np.full(v.seeds, v.scale)]
-    nominal = scales == 1.0
-    return np.r_[s, s], scales, nominal, ~nominal if v.scale != 1.0 else nominal
+    return np.r_[s, s], scales, *_masks(scales)
 
 
 def _masks(scales):
+    """Nominal (scale 1) and stressed draws; with no stressed draw, the nominal ones are
+    also the per-seed constraint's."""
     nominal = scales == 1.0
     stressed = ~nominal if (~nominal).any() else nominal
     return nominal, stressed
@@ -215,9 +216,9 @@ def run_study(
         h = cfg.heldout
         v = cfg.validation
         test = 2 * h.seeds * (1 + len(h.scales)) * h.duration
-        scr = 5 * v.screen_seeds * v.duration * (2 if v.screen_candidates > 4 else 1) / 2
+        scr = 5 * v.screen_seeds * v.duration * min(2, -(-v.screen_candidates // 4))  # 2 chunks
         lanes = (test + scr) / (3 * len(vs) * v.duration)
-        return 1.25 * per_val * (1 + lanes) + 5.0  # 25 %: calls vary; 5 s: the outputs
+        return 1.3 * per_val * (1 + lanes) + 8.0  # 30 %: calls vary; 8 s: the outputs
 
     def validate(thetas, sources):
         nonlocal per_val
@@ -256,6 +257,8 @@ def run_study(
         )  # fmt: skip
         atomic_write(ckpt, pickle.dumps(ck))
 
+    if cfg.method == "hybrid":  # its gradient phase starts with its program compiled
+        problem.precompile_grad(*train_draws(cfg, 0)[0])
     stopped = "budget"
     last_gen_s = None
     pause = float(os.environ.get("JAXQUAD_TUNE_PAUSE", "0") or 0)
@@ -267,7 +270,9 @@ def run_study(
             stopped = "seed range"
             break
         if kind == "seconds" and last_gen_s is not None:
-            if spent() + last_gen_s + reserve() > amount:
+            # the next generation (and its validation, if it has one) must end in time
+            nxt = last_gen_s + (per_val or 0.0) * ((gen + 1) % cfg.validation.every == 0)
+            if spent() + nxt + reserve() > amount:
                 break
         frac = gen / amount if kind == "generations" else min(1.0, spent() / amount)
         t1 = time.perf_counter()
@@ -294,7 +299,8 @@ def run_study(
             timings["compile"] += dt
         else:
             timings["train"] += dt
-        last_gen_s = dt if last_gen_s is None or gen == 0 else 0.5 * (last_gen_s + dt)
+        # the slower of the last and the running mean (a hybrid's gradient steps are slower)
+        last_gen_s = dt if last_gen_s is None or gen == 0 else max(dt, 0.5 * (last_gen_s + dt))
         feas = a.feasible
         row = {
             "generation": gen,
