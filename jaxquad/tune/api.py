@@ -16,16 +16,13 @@ HISTORY_FIXED = ("generation", "feasible", "best_f", "best_rms", "min_violation"
 VALIDATION_FIXED = (
     "generation", "source", "f", "rms", "ratio_u1", "ratio_u2", "ratio_u3", "ratio_u4",
     "stressed_worst_u1", "stressed_worst_u2", "stressed_worst_u3", "stressed_worst_u4",
-    "diverged", "violation", "feasible", "picked", "fails",
+    "diverged", "violation", "feasible",
+)  # fmt: skip
+#: validation.csv: the validated numbers, the verdicts, the screen's, then the gains
+VALIDATION_COLUMNS = (
+    *VALIDATION_FIXED, "picked", "fails",
     "screen_passed", "screen_diverged", "screen_worst_u2", "screen_worst_u3", "screen_worst_u4",
 )  # fmt: skip
-SCREEN = (
-    "screen_passed",
-    "screen_diverged",
-    "screen_worst_u2",
-    "screen_worst_u3",
-    "screen_worst_u4",
-)
 
 
 class TuneOutcome(NamedTuple):
@@ -101,13 +98,13 @@ def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals) -> None:
     outputs.write_csv(out / "history.csv", cols, rows)
     vrows = []
     for i, v in enumerate(res.validated):
-        row = [v[c] for c in VALIDATION_FIXED[:-7]]
+        row = [v[c] for c in VALIDATION_FIXED]
         sc = v.get("screen")
         scr = [-1, -1, *[float("nan")] * 3]
         if sc is not None:
             scr = [int(sc["passed"]), sc["diverged"], *sc["worst"][1:]]
         vrows.append(row + [i == res.picked, v["fails"], *scr, *np.exp(v["theta"])])
-    outputs.write_csv(out / "validation.csv", (*VALIDATION_FIXED, *names), vrows)
+    outputs.write_csv(out / "validation.csv", (*VALIDATION_COLUMNS, *names), vrows)
     t = res.timings
     phases = ("compile", "train", "validation", "screen", "test", "total")
     trows = [[k, float(t[k])] for k in phases if k in t]

@@ -278,7 +278,8 @@ def run_study(
         t1 = time.perf_counter()
         ask = strat.ask(state, frac)
         (seeds, scales), (lseeds, lscales) = train_draws(cfg, gen)
-        nominal, stressed = _masks(scales)
+        nom_short, stressed = _masks(scales)
+        nominal = nom_short
         short = m, b = problem.forward(ask.thetas, seeds, scales, "train")
         if len(lseeds):
             long = problem.forward(ask.thetas, lseeds, lscales, "validation", val_chunk)
@@ -288,9 +289,8 @@ def run_study(
         a = assess(m, b, nominal, stressed, cfg.objective)
         told = Told(a)
         if ask.grad:
-            b_short, nom_short = short[1], _masks(scales)[0]
             loss, g, grad = problem.value_and_grad(
-                ask.thetas[0], seeds, scales, b_short, nom_short, ask.lam, ask.mu
+                ask.thetas[0], seeds, scales, short[1], nom_short, ask.lam, ask.mu
             )
             told = Told(a, loss, g, grad)
         state = strat.tell(state, ask, told)
