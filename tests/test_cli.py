@@ -296,15 +296,15 @@ def test_bench_smoke(tmp_path):
 def test_default_xla_flags_add_what_the_user_did_not_set(monkeypatch):
     import importlib
 
-    cli_main = importlib.import_module("jaxquad.cli.main")
+    cli_env = importlib.import_module("jaxquad.cli.env")
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_prefer_vector_width=256")
-    cli_main._default_xla_flags()
+    cli_env.default_xla_flags()
     flags = os.environ["XLA_FLAGS"].split()
     assert "--xla_cpu_prefer_vector_width=256" in flags  # the user's value stays
     assert not any(f.startswith("--xla_cpu_prefer_vector_width=512") for f in flags)
     assert "--xla_backend_optimization_level=2" in flags
     monkeypatch.setenv("XLA_FLAGS", "--xla_backend_optimization_level=3")
-    cli_main._default_xla_flags()
+    cli_env.default_xla_flags()
     assert os.environ["XLA_FLAGS"].split() == [
         "--xla_backend_optimization_level=3",
         "--xla_cpu_prefer_vector_width=512",

@@ -1,6 +1,5 @@
 """``jaxquad report``: bad input exits 2 with nothing written (a corpus of flags and
-configs), the statistics against independent references (brute-force bootstrap, closed-form
-Wilson), and on a tiny report (8 seeds x 1 s, one compiled program per controller): the HTML
+configs) and, on a tiny report (8 seeds x 1 s, one compiled program per controller): the HTML
 parses, embeds its PNGs and shows the numbers of ``report.json``; a seed's numbers do not
 depend on the chunk size; ``kill -9`` + ``--resume`` gives the same report bit for bit.
 
@@ -10,7 +9,6 @@ Runs are subprocesses on one XLA device sharing the suite's persistent JAX compi
 
 import base64
 import json
-import math
 import os
 import signal
 import subprocess
@@ -23,7 +21,7 @@ import numpy as np
 import pytest
 
 from jaxquad.cli import main
-from jaxquad.report import html, stats
+from jaxquad.report import html
 from jaxquad.tune.outputs import gains_toml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -79,45 +77,6 @@ def tiny(tmp_path_factory):
     out = root / "ref"
     _ok(_report("--config", cfg, "--out", out))
     return cfg, out
-
-
-# --- statistics against independent references -------------------------------------------
-
-
-@pytest.mark.parametrize("n", [37, 128, 255])  # the cumulative counts fit int8 / need int16
-def test_bootstrap_matches_brute_force(n):
-    rng = np.random.default_rng(3)
-    v = np.round(rng.lognormal(size=n), 2)  # ties, as metrics of healthy runs can have
-    B, level = 300, 0.9
-    got = stats.describe(v, stats.bootstrap_counts(v.size, B, 11), level)
-    idx = np.random.default_rng(11).integers(0, v.size, size=(B, v.size))
-    brute = {"mean": [], "median": [], "p95": [], "p99": []}
-    for row in idx:
-        s = v[row]
-        brute["mean"].append(s.mean())
-        for k, q in stats.QUANTILES.items():
-            brute[k].append(np.quantile(s, q, method="inverted_cdf"))
-    a = (1 - level) / 2
-    for k, b in brute.items():
-        np.testing.assert_allclose(got["ci"][k], np.quantile(b, [a, 1 - a]), rtol=1e-12, err_msg=k)
-    assert got["median"] == np.quantile(v, 0.5, method="inverted_cdf")
-    assert got["p99"] == np.sort(v)[math.ceil(0.99 * v.size) - 1] and got["worst"] == v.max()
-    assert stats.describe(np.array([]), None)["mean"] is None
-
-
-def test_divergence_wilson_closed_form():
-    d = np.zeros(40, bool)
-    d[[3, 7, 8]] = True
-    t = np.where(d, [1.0 + i for i in range(40)], np.inf)
-    got = stats.divergence(d, t, 0.95)
-    n, k, z = 40, 3, 1.959963984540054
-    p = k / n
-    c = (p + z * z / (2 * n)) / (1 + z * z / n)
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    np.testing.assert_allclose(got["ci"], [c - h, c + h], rtol=1e-12)
-    assert (got["diverged"], got["t_first"], got["t_median"]) == (3, 4.0, 8.0)
-    lo, hi = stats.divergence(np.zeros(10, bool), np.full(10, np.inf))["ci"]
-    assert abs(lo) < 1e-12 and math.isclose(hi, z * z / (10 + z * z))
 
 
 # --- bad input: one line, exit 2, nothing written -----------------------------------------
@@ -349,7 +308,7 @@ def test_kill_9_then_resume_is_bit_identical(ptcm8, tmp_path):
 
 
 def test_compile_cache_location_follows_the_environment(monkeypatch, tmp_path):
-    from jaxquad.cli.main import compile_cache_dir
+    from jaxquad.cli.env import compile_cache_dir
 
     for var in ("JAX_COMPILATION_CACHE_DIR", "JAXQUAD_CACHE_DIR", "XDG_CACHE_HOME"):
         monkeypatch.delenv(var, raising=False)

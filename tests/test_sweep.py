@@ -22,8 +22,10 @@ import pytest
 import jaxquad as jq
 from jaxquad.batch.table import read_csv
 from jaxquad.cli import main
+from jaxquad.jobs.record import to_toml
+from jaxquad.stats import wilson
 from jaxquad.sweep import load_sweep_config, parse_sweep_config, points
-from jaxquad.sweep.outputs import resolved, to_toml, wilson
+from jaxquad.sweep.outputs import resolved
 from jaxquad.sweep.run import plan, select
 from jaxquad.sweep.sets import make_base, point_sets
 from jaxquad.sweep.space import _unit_sample, target
@@ -131,12 +133,6 @@ def test_point_sets_apply_set_and_scale():
     assert d.s_range[0, 0] == 1.0 and d.s.mean_lo[0, 0, 2] == 0.5
     np.testing.assert_allclose(r.gust_amp[0], [0.6, 1.8], rtol=1e-6)
     assert sc.plant.m[0] == 3.0 and sc.x0.shape == (1, 12)
-
-
-def test_wilson_interval():
-    lo, hi = wilson(np.array([0, 5, 10]), np.array([10, 10, 10]))
-    np.testing.assert_allclose(lo, [0.0, 0.236593, 0.722467], atol=1e-6)
-    np.testing.assert_allclose(hi, [0.277533, 0.763407, 1.0], atol=1e-6)
 
 
 BAD = {

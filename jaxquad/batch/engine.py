@@ -270,8 +270,9 @@ def run(
       seeds: integer seeds, ``0 <= seed < 2**31``; seed k draws ``jax.random.key(k)``.
       family: the :class:`DisturbanceFamily` drawn around ``scenario`` (default
         ``DisturbanceFamily()``; ``DisturbanceFamily(deterministic=True)`` runs ``scenario``
-        itself for every seed). Only its structure is compiled in: new ranges or amplitudes
-        reuse the program.
+        itself for every seed). Its numbers are compiled in as constants and key the
+        program cache (see :func:`_program`): new ranges or amplitudes compile a new
+        program; :func:`jaxquad.evaluate` traces them instead.
       scenario: the base :class:`Scenario` (default :func:`paper_scenario` of ``dtype``).
       cfg: rollout configuration (default ``SimConfig()``); the batch always runs
         metrics-only (``decimate=0``); ``cfg.decimate > 0`` sets the decimation of the

@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 
-from jaxquad.files import atomic_write
+from jaxquad.jobs.files import atomic_write
 
 __all__ = ["Table", "read_csv"]
 

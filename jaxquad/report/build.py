@@ -6,7 +6,7 @@ Per controller and window, over the healthy seeds (a diverged run is a counted, 
 its partial metrics left out of the summaries): per-axis RMS and max error, the 3-D position
 RMS ``sqrt(ms_z + ms_x + ms_y)``, the chattering index (total variation / window, per
 input), the control effort (integral of u^2), the Eq. 10 saturated steps, each as mean,
-median, P95, P99 and worst with bootstrap intervals (:mod:`jaxquad.report.stats`); the
+median, P95, P99 and worst with bootstrap intervals (:mod:`jaxquad.stats`); the
 divergence rate with its Wilson interval.
 """
 
@@ -16,9 +16,9 @@ import dataclasses
 
 import numpy as np
 
+from jaxquad import stats
 from jaxquad.batch.results import INPUTS, column_name, window_label
 from jaxquad.control.params import AXES
-from jaxquad.report import stats
 from jaxquad.report.montecarlo import position_rms, worst_seeds
 
 __all__ = ["METRICS", "per_seed", "summarise", "envelopes", "report_dict"]
@@ -118,7 +118,7 @@ def report_dict(cfg, base_cfg, results: dict, params: dict, env: dict, text: str
     """``report.json`` but for its last key, ``run`` (what differs between two runs of one
     report: timings, date; the rest is bit-identical), which the caller adds once the run is
     over. ``results``: :func:`montecarlo.collect`; ``params``: the controllers' params;
-    ``env``: :func:`jaxquad.sweep.outputs.environment`; ``text``: the resolved config TOML."""
+    ``env``: :func:`jaxquad.jobs.environment`; ``text``: the resolved config TOML."""
     sim = cfg.sim_config()
     family = cfg.disturbance_family()
     controllers = {}

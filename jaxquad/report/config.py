@@ -24,10 +24,11 @@ from pydantic import Field, ValidationError
 
 import jaxquad as jq
 from jaxquad.config import parse_config, read_toml
+from jaxquad.config.sections import Seeds, base_config, merge
+from jaxquad.config.sections import Sim as _SweepSim
+from jaxquad.config.sections import Strict as _M
+from jaxquad.jobs.record import to_toml
 from jaxquad.plant.family import check_family
-from jaxquad.sweep.config import _M, Seeds, _merge, base_config
-from jaxquad.sweep.config import Sim as _SweepSim
-from jaxquad.sweep.outputs import to_toml
 
 __all__ = ["ReportConfig", "load_report_config", "resolved_text", "SIMULATE_SECTIONS"]
 
@@ -178,7 +179,7 @@ def load_report_config(
             parse_config(frag)
         except jq.ConfigError as err:
             raise jq.ConfigError(f"--gains '{gains}': {err}") from None
-        data["base"] = _merge(data.get("base", {}), frag)
+        data["base"] = merge(data.get("base", {}), frag)
     return _validate(data, root)
 
 

@@ -1,5 +1,5 @@
 """Figures of ``jaxquad report`` as :class:`matplotlib.figure.Figure` objects (no pyplot, no
-backend selected), rendered to PNG bytes by :func:`jaxquad.files.png_bytes`.
+backend selected), rendered to PNG bytes by :func:`jaxquad.jobs.files.png_bytes`.
 
 * :func:`ecdf_figure` -- empirical CDFs over the healthy seeds of the key metrics of one
   window, every controller overlaid;
@@ -16,6 +16,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import NullFormatter
 
 from jaxquad.batch.results import column_name
+from jaxquad.stats import ecdf
 
 __all__ = ["COLORS", "ECDF_METRICS", "ecdf_figure", "envelope_figure", "worst_figure"]
 
@@ -44,11 +45,10 @@ def ecdf_figure(columns: dict[str, dict[str, np.ndarray]], window) -> Figure:
         col = column_name(metric, window, label)
         lo, hi = np.inf, 0.0
         for name, cols in columns.items():
-            v = np.sort(np.asarray(cols[col], np.float64))
+            v, y = ecdf(cols[col])
             if v.size == 0:
                 continue
             lo, hi = min(lo, v[0]), max(hi, v[-1])
-            y = np.arange(1, v.size + 1) / v.size
             ax.step(v, y, where="post", color=COLORS.get(name), label=f"{name.upper()}")
         if 0 < lo and hi > 10 * lo:  # log where the values span more than a decade
             ax.set_xscale("log")

@@ -9,7 +9,7 @@ import html as _html
 import json
 
 from jaxquad.report.build import METRICS, unit
-from jaxquad.report.stats import QUANTILES
+from jaxquad.stats import QUANTILES
 
 __all__ = ["fmt", "render"]
 

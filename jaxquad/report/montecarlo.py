@@ -9,44 +9,37 @@ One chunk is one call of the public batched evaluation
 the family's numbers compiled in as constants (as :func:`jaxquad.batch.run` does), which
 returns the in-scan metrics over the windows and the tracking errors ``e`` (6 axes)
 decimated to ``report.envelope_hz`` -- the only trajectory kept of every seed (the rest of
-the decimated record is dropped by XLA). Chunks go round-robin to one worker thread per device
-(:func:`workers`), each running its chunks one after the other: on CPU all workers call one
-program compiled for the first host device (XLA:CPU runs the calls side by side, one core
-each), elsewhere each device has its own (compiled in parallel and cached by
-:func:`jaxquad.batch.compile_per_device`). No operation mixes
+the decimated record is dropped by XLA). Chunks run on the one chunk runner,
+:func:`jaxquad.jobs.run_chunks` (one worker thread per device; on CPU all workers call one
+program compiled for the first host device, elsewhere each device has its own, compiled
+in parallel and cached by :func:`jaxquad.batch.compile_per_device`). No operation mixes
 lanes, so a seed's numbers do not depend on the chunk it ran in: resuming, or another chunk
 size, gives the same numbers bit for bit (tested).
 
 Files: ``DIR/chunks/chunk_<c>.npz`` (``m_<metric>``, ``e``, ``seeds``, ``controller``,
-``fingerprint``), via :func:`jaxquad.files.atomic_savez`.
+``fingerprint``), via :func:`jaxquad.jobs.write_chunk`.
 ``JAXQUAD_REPORT_CHUNK_PAUSE`` (seconds) sleeps after every chunk write (a test hook).
 """
 
 from __future__ import annotations
 
-import os
-import sys
-import threading
-import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
 
-import jaxquad as jq
-from jaxquad.batch import compile_per_device, signature
-from jaxquad.files import atomic_savez
+from jaxquad.api import make
+from jaxquad.batch.engine import compile_per_device, signature
+from jaxquad.jobs.chunks import chunk_path, missing, read_chunk, workers
+from jaxquad.jobs.chunks import run_chunks as run_chunks_
 from jaxquad.plant.disturbance import disturbances, true_params
 from jaxquad.plant.family import sample_scenario
 from jaxquad.sim.batched import evaluate_pairs
-from jaxquad.sweep.run import chunk_path, read_chunk
 
 __all__ = [
-    "Plan", "plan", "workers", "run_chunks", "collect", "worst_program", "worst_runs",
+    "Plan", "plan", "run_chunks", "collect", "worst_program", "worst_runs",
     "worst_seeds", "position_rms",
 ]  # fmt: skip
 
@@ -95,84 +88,40 @@ def _batch(controller, family, sim, fields: tuple[str, ...]):
     return fn
 
 
-def _write(out: Path, c: int, name: str, seeds, m, e, fingerprint: str) -> None:
-    data = {f"m_{k}": v[: len(seeds)] for k, v in m._asdict().items()}
-    data.update(e=e[: len(seeds)], seeds=seeds, controller=np.asarray(name))
-    data["fingerprint"] = np.asarray(fingerprint)
-    atomic_savez(chunk_path(out, c), **data)
-
-
-def workers(devs: list) -> list:
-    """The device of each worker thread of the Monte Carlo: on CPU every worker runs one
-    program on the first host device (XLA:CPU runs calls from several threads at once, so
-    N workers keep N cores busy with one compile instead of N); elsewhere one worker per
-    device, each with its own program."""
-    return [devs[0]] * len(devs) if devs[0].platform == "cpu" else list(devs)
-
-
 def run_chunks(cfg, base_cfg, out: Path, fingerprint: str, progress: bool = True) -> dict:
-    """Run the chunks with no file in ``out/chunks`` yet; returns timings (``compile_s``,
-    ``run_s``, ``env_steps``, ``env_steps_per_s``, ``chunks_run``, ``chunks_skipped``)."""
+    """Run the chunks with no file in ``out/chunks`` yet (:func:`jaxquad.jobs.run_chunks`);
+    returns timings (``compile_s``, ``run_s``, ``env_steps``, ``env_steps_per_s``,
+    ``chunks_run``, ``chunks_skipped``)."""
     p, sim, family = plan(cfg), cfg.sim_config(), cfg.disturbance_family()
-    todo = [c for c in range(p.n_chunks) if not chunk_path(out, c).exists()]
-    (Path(out) / "chunks").mkdir(parents=True, exist_ok=True)
+    todo = missing(out, range(p.n_chunks))
     slots = workers(jax.devices())
     devs = list(dict.fromkeys(slots))
-    stats = dict(compile_s=0.0, run_s=0.0, env_steps=0, chunks_run=0)
-    stats["chunks_skipped"] = p.n_chunks - len(todo)
-    exes, fixed = {}, {}
+    exes, fixed, compile_s = {}, {}, 0.0
     for name in dict.fromkeys(p.chunk_seeds(c)[0] for c in todo):  # compile before the clock
-        ctrl, params, scenario = jq.make(name, config=base_cfg)
+        ctrl, params, scenario = make(name, config=base_cfg)
         fixed[name] = {d: jax.device_put((params, scenario), d) for d in devs}
         pad = jax.device_put(np.zeros(p.chunk, np.int32), devs[0])
         args = {d: (jax.device_put(pad, d), *fixed[name][d]) for d in devs}
         key = ("report", ctrl, family, sim, signature(*args[devs[0]]))
         fns, t = compile_per_device(key, lambda c=ctrl: _program(c, family, sim, ("e",)), args)
         exes[name] = dict(zip(devs, fns, strict=True))
-        stats["compile_s"] += t
-    runs = sum(len(p.chunk_seeds(c)[1]) for c in todo)
-    bar = tqdm(total=runs, unit="run", desc="report", file=sys.stderr, disable=not progress)
-    lock, start = threading.Lock(), time.perf_counter()
-    pause = float(os.environ.get("JAXQUAD_REPORT_CHUNK_PAUSE", "0") or 0)
+        compile_s += t
 
-    def one(c: int, d) -> None:  # run, fetch and write chunk c on device d
+    def call(c: int, d) -> dict:  # chunk c on device d: metrics and the tracking errors
         name, seeds = p.chunk_seeds(c)
         padded = np.concatenate([seeds, np.full(p.chunk - len(seeds), seeds[-1], np.int32)])
         m, traj = exes[name][d](jax.device_put(padded, d), *fixed[name][d])
-        m, e = jax.tree.map(np.asarray, m), np.asarray(traj["e"])
-        _write(out, c, name, seeds, m, e, fingerprint)
-        with lock:
-            stats["env_steps"] += len(seeds) * sim.n_steps
-            stats["chunks_run"] += 1
-            stats["run_s"] = time.perf_counter() - start
-            bar.update(len(seeds))
-            bar.set_postfix_str(f"{stats['env_steps'] / stats['run_s']:.3g} env-steps/s", False)
-        if pause:
-            time.sleep(pause)
+        n = len(seeds)
+        data = {f"m_{k}": np.asarray(v)[:n] for k, v in m._asdict().items()}
+        data.update(e=np.asarray(traj["e"])[:n], seeds=seeds, controller=np.asarray(name))
+        return data
 
-    stop = threading.Event()  # set on the first error or Ctrl-C: the chunks in flight end
-
-    def worker(w: int) -> None:  # worker w takes chunks w, w + n, w + 2n, ... of the to-do
-        try:
-            for c in todo[w :: len(slots)]:
-                if stop.is_set():
-                    return
-                one(c, slots[w])
-        except BaseException:
-            stop.set()
-            raise
-
-    pool = ThreadPoolExecutor(len(slots))
-    try:
-        for f in [pool.submit(worker, w) for w in range(len(slots))]:
-            f.result()
-    except BaseException:
-        stop.set()
-        raise
-    finally:
-        pool.shutdown(wait=False)
-        bar.close()
-    stats["env_steps_per_s"] = stats["env_steps"] / stats["run_s"] if stats["run_s"] else None
+    stats = run_chunks_(
+        out, todo, call, fingerprint=fingerprint, slots=slots,
+        runs=lambda c: len(p.chunk_seeds(c)[1]), steps_per_run=sim.n_steps, desc="report",
+        pause_env="JAXQUAD_REPORT_CHUNK_PAUSE", progress=progress, compile_s=compile_s,
+        skipped=p.n_chunks - len(todo),
+    )  # fmt: skip
     return stats
 
 
@@ -221,7 +170,7 @@ def worst_program(cfg, base_cfg, name: str, k: int):
     known (measured: 19 s of a PTCM report's critical path, tracing and XLA compile)."""
     family = cfg.disturbance_family()
     sim = cfg.sim_config()._replace(decimate=cfg.decimation(cfg.report.worst_hz))
-    ctrl, params, scenario = jq.make(name, config=base_cfg)
+    ctrl, params, scenario = make(name, config=base_cfg)
     batch = _batch(ctrl, family, sim, ("t", "X", "u", "e"))
 
     def realisation(seed, t, X, base):
@@ -248,7 +197,7 @@ def worst_runs(cfg, base_cfg, name: str, seeds: list[int], program=None) -> dict
         return {}
     if program is None:
         program = worst_program(cfg, base_cfg, name, len(seeds))
-    _, params, scenario = jq.make(name, config=base_cfg)
+    _, params, scenario = make(name, config=base_cfg)
     s = np.asarray(seeds, np.int32)
     m, traj, d, mass = jax.tree.map(np.asarray, program(s, params, scenario))
     t = traj["t"]

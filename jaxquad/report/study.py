@@ -20,9 +20,10 @@ import numpy as np
 
 import jaxquad as jq
 from jaxquad.batch.results import window_label
-from jaxquad.files import atomic_write, json_safe, png_bytes
+from jaxquad.jobs.files import atomic_write, json_safe, png_bytes
+from jaxquad.jobs.outdir import prepare_job
+from jaxquad.jobs.record import environment
 from jaxquad.report import build, figures_mc, html, montecarlo
-from jaxquad.sweep.outputs import environment
 
 __all__ = ["OWNED", "prepare", "figures", "worst_figures", "write", "run"]
 
@@ -35,14 +36,7 @@ OWNED_GLOBS = ("ecdf_*.png", "worst_*.png")
 def prepare(out: Path, text: str, force: bool) -> None:
     """Create DIR (and ``chunks/``), drop a previous report's files with ``force``, write
     the resolved ``config.toml``."""
-    out.mkdir(parents=True, exist_ok=True)
-    if force:
-        for f in [*(out / n for n in OWNED), *(f for g in OWNED_GLOBS for f in out.glob(g))]:
-            f.unlink(missing_ok=True)
-        for f in (out / "chunks").glob("*.npz") if (out / "chunks").exists() else ():
-            f.unlink()
-    (out / "chunks").mkdir(exist_ok=True)
-    atomic_write(out / "config.toml", text)
+    prepare_job(out, text, force, OWNED, OWNED_GLOBS)
 
 
 def figures(cfg, results: dict) -> dict[str, tuple[bytes, str]]:

@@ -7,8 +7,10 @@ at once, every per-run scalar an (L,) vector, every (6,) vector (6, L), and so o
 leaves (scenario, gains) then have the trailing L; leaves shared by all lanes (the fuzzy
 design) have a trailing 1. Lane ``i`` computes exactly the arithmetic of an unbatched rollout
 of its own leaves, and no operation mixes lanes, so a pair's result is the same whatever the
-lane width. ``tests/test_lanes.py`` checks each lane-polymorphic function against
-``jax.vmap`` of its single-run form.
+lane width. ``tests/test_batch.py`` (``test_lanes_match_unbatched_rollouts``,
+``test_same_pair_bit_identical_whatever_lane_width``) and ``tests/test_gradients.py``
+(``test_lanes_gradient_matches_per_lane_gradients``) check the lanes rollout against
+unbatched rollouts of each lane's own leaves.
 
 Why not ``vmap``: with the runs outermost a step is hundreds of small kernels over (L, 3),
 (L, 9), (L, 3, 6, 3) arrays that XLA:CPU vectorises badly; with the runs innermost each

@@ -7,7 +7,18 @@ import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
-__all__ = ["SweepOutcome", "sweep"]
+__all__ = ["SweepOutcome", "sweep", "preflight", "OWNED"]
+
+#: files a sweep owns in its DIR (``--force`` removes these and the chunks, nothing else)
+OWNED = (
+    "results.csv",
+    "summary.csv",
+    "config.toml",
+    "manifest.json",
+    "heatmap.png",
+    "metric_vs_parameter.png",
+    "ranking.png",
+)
 
 
 class SweepOutcome(NamedTuple):
@@ -16,6 +27,34 @@ class SweepOutcome(NamedTuple):
     summary: object  # jaxquad.batch.Table: per controller x point (divergence, statistics)
     figure: object  # the sweep's standard matplotlib Figure (heat map, curve or ranking)
     stats: dict  # compile_s, run_s, env_steps, chunks_run
+
+
+def preflight(cfg, base_cfg):
+    """``(space, plan, text)`` of a sweep: its points, its chunk plan and its resolved
+    ``config.toml`` text, after checking every point for every controller (bad points
+    raise :class:`jaxquad.ConfigError` naming the field, before anything is written)."""
+    from jaxquad.jobs.record import to_toml
+    from jaxquad.sweep import outputs
+    from jaxquad.sweep import run as runner
+    from jaxquad.sweep.sets import make_base, point_sets
+    from jaxquad.sweep.space import points, target
+
+    space = points(cfg)
+    plan = runner.plan(cfg, len(space.values))
+    text = to_toml(outputs.resolved(cfg, base_cfg, plan.chunk))
+    family = cfg.disturbance_family()
+    for name in cfg.controllers:  # every point valid for every controller
+        targets = [
+            target(q.name, cfg.controllers, f"parameters[{i}].name")
+            for i, q in enumerate(cfg.parameters)
+        ]
+        point_sets(
+            make_base(name, base_cfg, family),
+            targets,
+            [q.mode for q in cfg.parameters],
+            space.values,
+        )
+    return space, plan, text
 
 
 def sweep(cfg, base_cfg, out: str | Path | None = None, *, progress: bool = False):
@@ -32,33 +71,18 @@ def sweep(cfg, base_cfg, out: str | Path | None = None, *, progress: bool = Fals
     """
     import jax
 
-    import jaxquad as jq
-    from jaxquad.files import atomic_write
+    from jaxquad.config import ConfigError
+    from jaxquad.jobs.outdir import prepare_job
+    from jaxquad.jobs.record import fingerprint
     from jaxquad.sweep import outputs, plots
     from jaxquad.sweep import run as runner
-    from jaxquad.sweep.sets import make_base, point_sets
-    from jaxquad.sweep.space import points, target
 
     if cfg.sim.dtype == "float64" and not jax.config.jax_enable_x64:
-        raise jq.ConfigError(
+        raise ConfigError(
             "config field 'sim.dtype': 'float64' needs jax_enable_x64: call "
             'jax.config.update("jax_enable_x64", True) first, or use float32'
         )
-    space = points(cfg)
-    plan = runner.plan(cfg, len(space.values))
-    text = outputs.to_toml(outputs.resolved(cfg, base_cfg, plan.chunk))
-    family = cfg.disturbance_family()
-    for name in cfg.controllers:  # every point valid for every controller, before running
-        targets = [
-            target(q.name, cfg.controllers, f"parameters[{i}].name")
-            for i, q in enumerate(cfg.parameters)
-        ]
-        point_sets(
-            make_base(name, base_cfg, family),
-            targets,
-            [q.mode for q in cfg.parameters],
-            space.values,
-        )
+    space, plan, text = preflight(cfg, base_cfg)
     ids = list(range(plan.n_chunks))
     with tempfile.TemporaryDirectory(prefix="jaxquad-sweep-") as tmp:
         if out is None:
@@ -66,16 +90,14 @@ def sweep(cfg, base_cfg, out: str | Path | None = None, *, progress: bool = Fals
         else:
             d = Path(out)
             if d.exists() and (not d.is_dir() or any(d.iterdir())):
-                raise jq.ConfigError(f"out '{d}': not a new or empty directory")
-            d.mkdir(parents=True, exist_ok=True)
-            atomic_write(d / "config.toml", text)
-        fp = outputs.fingerprint(text)
+                raise ConfigError(f"out '{d}': not a new or empty directory")
+            prepare_job(d, text, force=False)
+        fp = fingerprint(text)
         stats = runner.run_chunks(cfg, base_cfg, space, d, ids, fp, progress)
         results = outputs.results_table(cfg, space, plan, d, ids)
         summary = outputs.summary_table(results, space.names)
         fig = plots.figure(cfg, space, summary)[1]
         if out is not None:
-            rate = stats["env_steps"] / stats["run_s"] if stats["run_s"] else None
-            extra = dict(shard="0/1", processes=1, fingerprint=fp, **stats, env_steps_per_s=rate)
+            extra = dict(shard="0/1", processes=1, fingerprint=fp, **stats)
             outputs.finish(d, cfg, space, plan, ids, extra)
     return SweepOutcome(space, results, summary, fig, stats)

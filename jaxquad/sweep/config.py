@@ -14,11 +14,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 import jaxquad as jq
-from jaxquad.config import parse_config
 from jaxquad.config.schema import read_toml
+from jaxquad.config.sections import FieldError as _Field
+from jaxquad.config.sections import Seeds, Sim, Strict, base_config, base_data
 
 __all__ = [
     "SweepConfig",
@@ -34,43 +35,26 @@ PosInt = Annotated[int, Field(gt=0)]
 Pos = Annotated[float, Field(gt=0)]
 
 
-class _M(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class Seeds(_M):
-    start: NonNeg = 0
-    count: PosInt = 16
-
-
-class Sim(_M):
-    duration: Pos = 20.0
-    dt: Annotated[float, Field(gt=0, lt=0.05)] = 1e-3
-    windows: list[Annotated[list[float], Field(min_length=2, max_length=2)]] | None = None
-    dtype: Literal["float32", "float64"] = "float32"
-    max_position_error: Pos = 20.0
-
-
-class Grid(_M):
+class Grid(Strict):
     start: float
     stop: float
     num: PosInt
     log: bool = False
 
 
-class Sample(_M):
+class Sample(Strict):
     method: Literal["random", "lhs", "sobol"] = "random"
     n: PosInt = 64
     seed: NonNeg = 0
 
 
-class Plot(_M):
+class Plot(Strict):
     metric: str = "rmse_x"  # a metric column without its window, e.g. rmse_z, chattering_u2
     window: int = -1  # index into the windows (-1: the last)
     stat: Literal["mean", "median", "p95", "max"] = "mean"
 
 
-class Parameter(_M):
+class Parameter(Strict):
     """One swept quantity: ``name`` a dotted path (``gains.lam.x``, ``family.gust_amp``),
     ``mode`` set (the value) or scale (times the base); values from exactly one of
     ``values``, ``grid`` or (with a top-level ``[sample]``) ``low``/``high``/``log``."""
@@ -84,7 +68,7 @@ class Parameter(_M):
     log: bool = False
 
 
-class SweepConfig(_M):
+class SweepConfig(Strict):
     controllers: Annotated[list[Literal["ptcm", "cmtc"]], Field(min_length=1)] = ["ptcm"]
     base_config: str | None = None  # a simulate config (plant, design, gains)
     gains: str | None = None  # a tuner gains.toml ([ptcm] / [cmtc] fragment)
@@ -168,29 +152,6 @@ def _check_parameter(where: str, p: Parameter, sampled: bool) -> None:
             raise _Field(f"{where}.grid", "log = true needs start > 0 and stop > 0")
 
 
-class _Field(ValueError):
-    def __init__(self, field, msg):
-        super().__init__(f"config field '{field}': {msg}")
-
-
-def _merge(a: dict, b: dict) -> dict:
-    out = dict(a)
-    for k, v in b.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
-def base_data(cfg: SweepConfig, root: Path | None = None) -> dict:
-    """The merged base mapping: ``base_config``, then ``gains``, then ``[base]``."""
-    data: dict = {}
-    for key in ("base_config", "gains"):
-        path = getattr(cfg, key)
-        if path is not None:
-            p = Path(path) if root is None or Path(path).is_absolute() else root / path
-            data = _merge(data, read_toml(p, f"config field '{key}': file"))
-    return _merge(data, cfg.base)
-
-
 def parse_sweep_config(data: dict, root: Path | None = None) -> tuple[SweepConfig, jq.Config]:
     """Validate a sweep mapping; returns it and its base :class:`jaxquad.Config`. Raises
     :class:`jaxquad.ConfigError` (one line naming the field). Parameter names are checked
@@ -206,19 +167,6 @@ def parse_sweep_config(data: dict, root: Path | None = None) -> tuple[SweepConfi
         loc = loc.lstrip(".") or "(top level)"
         raise jq.ConfigError(f"config field '{loc}': {msg}") from None
     return cfg, base_config(cfg, root)
-
-
-def base_config(cfg, root: Path | None = None) -> jq.Config:
-    """The validated base (:func:`base_data`) of a sweep or report config ``cfg``, with its
-    dtype; the base's ``[sim]`` is dropped (the job's own ``[sim]`` decides the rollout)."""
-    base = base_data(cfg, root)
-    base.pop("sim", None)
-    try:
-        base_cfg = parse_config(base)
-    except jq.ConfigError as err:
-        raise jq.ConfigError(f"base: {err}") from None
-    base_cfg.sim.dtype = cfg.sim.dtype
-    return base_cfg
 
 
 def load_sweep_config(path: str | Path) -> tuple[SweepConfig, jq.Config]:

@@ -11,16 +11,19 @@ from __future__ import annotations
 from pathlib import Path
 
 import jaxquad as jq
-from jaxquad.files import atomic_write
+from jaxquad.jobs.chunks import chunk_path
+from jaxquad.jobs.files import atomic_write
+from jaxquad.jobs.outdir import check_job, prepare_job
+from jaxquad.jobs.record import fingerprint
 from jaxquad.sweep import outputs
-from jaxquad.sweep.run import chunk_path, plan
+from jaxquad.sweep.api import OWNED
+from jaxquad.sweep.run import plan
 from jaxquad.sweep.space import points
 
 __all__ = ["merge"]
 
 
 def merge(dirs: list[Path], out: Path, force: bool = False) -> list[str]:
-    from jaxquad.sweep.cli import check_out, prepare_out
     from jaxquad.sweep.config import load_sweep_config
 
     texts = {}
@@ -53,10 +56,10 @@ def merge(dirs: list[Path], out: Path, force: bool = False) -> list[str]:
         raise jq.ConfigError(f"merge: {len(missing)} of {p.n_chunks} chunks missing ({head})")
     if any(out.resolve() == d.resolve() for d in dirs):
         raise jq.ConfigError(f"merge: --out '{out}' is one of the inputs")
-    check_out(out, text, resume=False, force=force)
-    prepare_out(out, text, force)
+    check_job(out, text, resume=False, force=force, what="sweep")
+    prepare_job(out, text, force, OWNED)
     for c, f in sorted(found.items()):
         dst = chunk_path(out, c)
         atomic_write(dst, Path(f).read_bytes())
-    extra = dict(merged_from=[str(d) for d in dirs], fingerprint=outputs.fingerprint(text))
+    extra = dict(merged_from=[str(d) for d in dirs], fingerprint=fingerprint(text))
     return outputs.finish(out, cfg, space, p, list(found), extra)

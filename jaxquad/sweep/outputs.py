@@ -1,28 +1,23 @@
-"""Files of ``jaxquad sweep``: the resolved ``config.toml`` (and its fingerprint),
+"""Files of ``jaxquad sweep``: the resolved ``config.toml`` (written by
+:func:`jaxquad.jobs.to_toml`, fingerprinted by :func:`jaxquad.jobs.fingerprint`),
 ``results.csv`` (one row per controller x point x seed), ``summary.csv`` (per controller x
 point), ``manifest.json`` and the plots (:mod:`jaxquad.sweep.plots`). All written
 atomically (temporary file in the same folder, then ``os.replace``)."""
 
 from __future__ import annotations
 
-import hashlib
-import json
-import math
-import platform
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from jaxquad.batch.results import STATS, columns
 from jaxquad.batch.table import Table
-from jaxquad.files import write_json
-from jaxquad.sweep.run import chunk_path, read_chunk
+from jaxquad.jobs.chunks import chunk_path, read_chunk
+from jaxquad.jobs.files import write_json
+from jaxquad.jobs.record import environment
+from jaxquad.stats import wilson
 
-__all__ = ["resolved", "to_toml", "fingerprint", "results_table", "summary_table", "wilson"]
-
-_Z95 = 1.959963984540054
+__all__ = ["resolved", "results_table", "summary_table", "manifest", "finish"]
 
 
 def _drop_none(x):
@@ -51,47 +46,6 @@ def resolved(cfg, base_cfg, chunk: int) -> dict:
     return _drop_none(d)
 
 
-def _val(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf") if v == v else "nan"
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_val(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{k} = {_val(x)}" for k, x in v.items()) + "}"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def to_toml(d: dict, prefix: str = "") -> str:
-    """A small TOML writer for :func:`resolved` (tables, arrays of tables, scalars, lists)."""
-    simple, tables, arrays = [], [], []
-    for k, v in d.items():
-        if isinstance(v, dict):
-            tables.append((k, v))
-        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
-            arrays.append((k, v))
-        elif not (isinstance(v, list) and not v and k == "parameters"):
-            simple.append(f"{k} = {_val(v)}")
-    out = "\n".join(simple) + ("\n" if simple else "")
-    for k, v in tables:
-        name = f"{prefix}{k}"
-        inner = to_toml(v, name + ".")
-        out += f"\n[{name}]\n{inner}" if any(not isinstance(x, dict) for x in v.values()) else inner
-    for k, v in arrays:
-        for item in v:
-            out += f"\n[[{prefix}{k}]]\n" + "".join(f"{kk} = {_val(x)}\n" for kk, x in item.items())
-    return out
-
-
-def fingerprint(text: str) -> str:
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
 def results_table(cfg, space, plan, out: Path, chunk_ids=None) -> Table:
     """Rows of the chunks ``chunk_ids`` (default all) on disk, in chunk order: controller,
     point, the point's parameter values, seed, every metric column."""
@@ -115,16 +69,6 @@ def results_table(cfg, space, plan, out: Path, chunk_ids=None) -> Table:
     if not parts:
         return Table({})
     return Table({k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
-
-
-def wilson(k: np.ndarray, n: np.ndarray, z: float = _Z95) -> tuple[np.ndarray, np.ndarray]:
-    """Wilson score interval of a binomial proportion ``k / n`` (default 95 %)."""
-    k, n = np.asarray(k, float), np.asarray(n, float)
-    p = k / n
-    denom = 1 + z**2 / n
-    center = (p + z**2 / (2 * n)) / denom
-    half = z * np.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
-    return np.clip(center - half, 0, 1), np.clip(center + half, 0, 1)
 
 
 def summary_table(res: Table, names) -> Table:
@@ -162,39 +106,6 @@ def summary_table(res: Table, names) -> Table:
     out["diverged_lo"], out["diverged_hi"] = wilson(out["n_diverged"], out["n_seeds"])
     out.update({c: np.asarray(v, np.float64) for c, v in stats.items()})
     return Table(out)
-
-
-def _git_revision() -> str | None:
-    root = Path(__file__).resolve().parents[2]
-    try:
-        r = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
-        )
-        return r.stdout.strip() or None if r.returncode == 0 else None
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def environment() -> dict:
-    """The command line, jaxquad / jax / numpy / python versions, platform, device, device
-    count, process count and git revision (what a manifest or report records)."""
-    import jax
-
-    import jaxquad
-
-    dev = jax.devices()[0]
-    return dict(
-        command=" ".join(["jaxquad", *sys.argv[1:]]) if sys.argv else "",
-        jaxquad=jaxquad.__version__,
-        jax=jax.__version__,
-        numpy=np.__version__,
-        python=platform.python_version(),
-        platform=dev.platform,
-        device=getattr(dev, "device_kind", str(dev)),
-        n_local_devices=jax.local_device_count(),
-        process_count=jax.process_count(),
-        git_revision=_git_revision(),
-    )
 
 
 def manifest(cfg, plan, extra: dict) -> dict:

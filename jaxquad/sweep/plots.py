@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxquad.batch.results import window_label
-from jaxquad.files import atomic_savefig
+from jaxquad.jobs.files import atomic_savefig
 
 __all__ = ["figure", "figures"]
 

@@ -3,36 +3,34 @@
 A chunk is ``chunk`` consecutive points of one controller (the last one padded with copies
 of its last point, so every chunk has one shape and one compiled program) times every seed:
 one :func:`jaxquad.evaluate` call of ``chunk`` gain sets x S seeds. Chunk ``c`` covers
-controller ``c // n_point_chunks``. Its file ``chunks/chunk_<c>.npz`` is written to a
-temporary name and renamed (``os.replace``), so a chunk is on disk whole or not at all;
-``--resume`` runs only the missing ones. Pair results do not depend on the batch they are
-evaluated in, so any split (resume, ``--shard``, processes) gives the same numbers, bit for
-bit. ``JAXQUAD_SWEEP_CHUNK_PAUSE`` (seconds) sleeps after every chunk write: a test hook
-that lets a test kill a run between chunks.
+controller ``c // n_point_chunks``. Its file ``chunks/chunk_<c>.npz`` is written atomically
+(:func:`jaxquad.jobs.write_chunk`), so a chunk is on disk whole or not at all; ``--resume``
+runs only the missing ones, on the one chunk runner (:func:`jaxquad.jobs.run_chunks`: a
+worker thread per device, one program for all of them on CPU). Pair results do not depend
+on the batch they are evaluated in, so any split (resume, ``--shard``, processes) gives the
+same numbers, bit for bit. ``JAXQUAD_SWEEP_CHUNK_PAUSE`` (seconds) sleeps after every chunk
+write: a test hook that lets a test kill a run between chunks.
 """
 
 from __future__ import annotations
 
-import os
-import sys
-import time
 from pathlib import Path
 from typing import NamedTuple
 
 import jax
 import numpy as np
-from tqdm.auto import tqdm
 
 import jaxquad as jq
-from jaxquad.files import atomic_savez
+from jaxquad.batch.engine import compile_per_device, signature
+from jaxquad.jobs.chunks import missing, workers
+from jaxquad.jobs.chunks import run_chunks as run_chunks_
 from jaxquad.sweep.sets import make_base, point_sets
 from jaxquad.sweep.space import target
 
-__all__ = ["Plan", "plan", "select", "chunk_path", "run_chunks", "read_chunk", "DEFAULT_RUNS"]
+__all__ = ["Plan", "plan", "select", "run_chunks", "DEFAULT_RUNS"]
 
 #: runs (points x seeds) per chunk when ``chunk`` is not given
 DEFAULT_RUNS = 2048
-_PROGRAMS: dict = {}
 
 
 class Plan(NamedTuple):
@@ -68,66 +66,39 @@ def select(p: Plan, shard=(0, 1), process=(0, 1)) -> list[int]:
     return mine[process[0] :: process[1]]
 
 
-def chunk_path(out: Path, c: int) -> Path:
-    return Path(out) / "chunks" / f"chunk_{c:05d}.npz"
-
-
-def read_chunk(path: Path) -> dict:
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
-
-
-def _program(base, cfg: jq.SimConfig, args):
-    """The compiled evaluation of one chunk (cached by value: controller, family structure,
-    SimConfig, shapes); returns ``(executable, compile seconds)``."""
-    leaf = lambda a: (np.shape(a), str(np.asarray(a).dtype))  # noqa: E731
-    key = (base.controller, base.family.structure, cfg, jax.tree.structure(args))
-    key += (tuple(map(leaf, jax.tree.leaves(args))),)
-    if key in _PROGRAMS:
-        return _PROGRAMS[key], 0.0
+def _program(base, cfg: jq.SimConfig, args, devs) -> tuple[dict, float]:
+    """The compiled evaluation of one chunk per device of ``devs`` (the batch engine's
+    bounded cache, by value: controller, family structure, SimConfig, shapes); returns
+    ``({device: executable}, compile seconds)``."""
     ctrl, fam = base.controller, base.family
 
-    def chunk(params, scenario, seeds, gains, designs, ranges, scenarios):
-        return jq.evaluate(
-            ctrl, params, scenario, seeds, gains, designs, ranges, scenarios, family=fam, cfg=cfg
-        )
+    def make():
+        def chunk(params, scenario, seeds, gains, designs, ranges, scenarios):
+            return jq.evaluate(
+                ctrl, params, scenario, seeds, gains, designs, ranges, scenarios, family=fam,
+                cfg=cfg,
+            )  # fmt: skip
 
-    t = time.perf_counter()
-    exe = jax.jit(chunk).lower(*args).compile()
-    _PROGRAMS[key] = exe
-    return exe, time.perf_counter() - t
+        return jax.jit(chunk)
+
+    key = ("sweep", ctrl, fam.structure, cfg, signature(*args))
+    placed = {d: jax.device_put(args, d) for d in devs}
+    fns, t = compile_per_device(key, make, placed)
+    return dict(zip(devs, fns, strict=True)), t
 
 
 def run_chunks(cfg, base_cfg, space, out: Path, ids, fingerprint: str, progress=True) -> dict:
-    """Run the chunks ``ids`` that have no file in ``out/chunks`` yet; returns timings
-    (``compile_s``, ``run_s``, ``env_steps``, ``chunks_run``, ``chunks_skipped``)."""
+    """Run the chunks ``ids`` that have no file in ``out/chunks`` yet on the one chunk
+    runner (:func:`jaxquad.jobs.run_chunks`); returns timings (``compile_s``, ``run_s``,
+    ``env_steps``, ``chunks_run``, ``chunks_skipped``)."""
     p = plan(cfg, len(space.values))
     sim = cfg.sim_config()
     family = cfg.disturbance_family()
     seeds = np.asarray(cfg.seed_list, np.int32)
-    todo = [c for c in ids if not chunk_path(out, c).exists()]
-    (Path(out) / "chunks").mkdir(parents=True, exist_ok=True)
-    stats = dict(compile_s=0.0, run_s=0.0, env_steps=0, chunks_run=0)
-    stats["chunks_skipped"] = len(ids) - len(todo)
-    bases, pending = {}, []
-    steps_per_run = sim.n_steps
-
-    def collect():
-        c, name, idx, m = pending.pop(0)
-        m = jax.tree.map(lambda a: np.asarray(a)[: len(idx)], m)
-        data = {f"m_{k}": v for k, v in m._asdict().items()}
-        data.update(controller=np.asarray(name), points=idx, seeds=seeds)
-        data["fingerprint"] = np.asarray(fingerprint)
-        atomic_savez(chunk_path(out, c), **data)
-        stats["env_steps"] += len(idx) * len(seeds) * steps_per_run
-        stats["chunks_run"] += 1
-        stats["run_s"] = time.perf_counter() - start
-        bar.update(len(idx) * len(seeds))
-        rate = stats["env_steps"] / max(stats["run_s"], 1e-9)
-        bar.set_postfix_str(f"{rate:.3g} env-steps/s", refresh=False)
-        pause = float(os.environ.get("JAXQUAD_SWEEP_CHUNK_PAUSE", "0") or 0)
-        if pause:
-            time.sleep(pause)
+    todo = missing(out, ids)
+    slots = workers(jax.local_devices())
+    devs = list(dict.fromkeys(slots))
+    bases = {}
 
     def inputs(c):
         name, idx = p.chunk_points(c)
@@ -140,29 +111,24 @@ def run_chunks(cfg, base_cfg, space, out: Path, ids, fingerprint: str, progress=
         args = (b.params, b.scenario, seeds, *point_sets(b, targets, modes, rows))
         return name, idx, args, b
 
-    first = {}  # compile every controller's program before the clock and the bar start
-    for c in todo:
-        name = p.chunk_points(c)[0]
-        if name not in first:
-            first[name] = inputs(c)
-            stats["compile_s"] += _program(first[name][3], sim, first[name][2])[1]
-    runs = sum(len(p.chunk_points(c)[1]) for c in todo) * len(seeds)
-    bar = tqdm(  # after the compile: its ETA and rate are the run's
-        total=runs,
-        unit="run",
-        desc="sweep",
-        file=sys.stderr,
-        disable=not progress,
-        dynamic_ncols=True,
-    )
-    start = time.perf_counter()
-    for c in todo:
-        name, idx, args, b = inputs(c)
-        exe = _program(b, sim, args)[0]
-        pending.append((c, name, idx, exe(*args)))
-        if len(pending) > 1:
-            collect()
-    while pending:
-        collect()
-    bar.close()
+    exes, compile_s = {}, 0.0
+    for c in todo:  # compile every controller's program before the clock and the bar start
+        name, _, args, b = inputs(c)
+        if name not in exes:
+            exes[name], t = _program(b, sim, args, devs)
+            compile_s += t
+
+    def call(c: int, d) -> dict:
+        name, idx, args, _ = inputs(c)
+        m = exes[name][d](*jax.device_put(args, d))
+        data = {f"m_{k}": np.asarray(v)[: len(idx)] for k, v in m._asdict().items()}
+        data.update(controller=np.asarray(name), points=idx, seeds=seeds)
+        return data
+
+    stats = run_chunks_(
+        out, todo, call, fingerprint=fingerprint, slots=slots,
+        runs=lambda c: len(p.chunk_points(c)[1]) * len(seeds), steps_per_run=sim.n_steps,
+        desc="sweep", pause_env="JAXQUAD_SWEEP_CHUNK_PAUSE", progress=progress,
+        compile_s=compile_s, skipped=len(ids) - len(todo),
+    )  # fmt: skip
     return stats

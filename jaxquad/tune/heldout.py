@@ -1,6 +1,6 @@
 """The test evaluation: tuned vs base (Table 2) gains on seeds never used for a decision,
 nominal and with the disturbance amplitudes x each of ``heldout.scales`` (the same seeds),
-with paired bootstrap confidence intervals.
+with paired bootstrap confidence intervals (:func:`jaxquad.stats.paired_bootstrap`).
 
 ``tracking_improvement = 1 - RMS_tuned / RMS_table2`` where ``RMS`` is the root of the mean
 over the seeds of ``ms_z + ms_x + ms_y`` over ``heldout.window`` (positive is better);
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxquad.stats import paired_bootstrap
 from jaxquad.tune.objective import POS
 
 __all__ = ["evaluate_heldout", "summarise", "per_seed_rows", "SEED_COLUMNS"]
@@ -44,19 +45,6 @@ def evaluate_heldout(cfg, problem, theta, chunk: int | None = None) -> dict:
     return out
 
 
-def _ci(stat, n, B, level, rng):
-    """Percentile interval of ``stat(idx)`` over ``B`` paired resamples of ``n`` seeds,
-    and the number of resamples whose statistic was not finite (never silently dropped:
-    the interval is then NaN)."""
-    idx = rng.integers(0, n, size=(B, n))
-    boots = np.array([stat(i) for i in idx])
-    bad = int(np.sum(~np.isfinite(boots)))
-    if bad:
-        return [float("nan"), float("nan")], bad
-    a = (1 - level) / 2
-    return [float(np.quantile(boots, a)), float(np.quantile(boots, 1 - a))], 0
-
-
 def _section(tuned, base, h, rng) -> dict:
     pos = np.stack([tuned["ms"][:, 0][:, POS].sum(-1), base["ms"][:, 0][:, POS].sum(-1)])
     S = pos.shape[1]
@@ -65,7 +53,7 @@ def _section(tuned, base, h, rng) -> dict:
         with np.errstate(divide="ignore", invalid="ignore"):
             return 1 - np.sqrt(pos[0, i].mean() / pos[1, i].mean())
 
-    ci, bad = _ci(impr, S, h.bootstrap, h.ci, rng)
+    ci, bad = paired_bootstrap(impr, S, h.bootstrap, h.ci, rng)
     ch = np.stack([tuned["chattering"][:, 0], base["chattering"][:, 0]])  # (2, S, 4)
     mean = ch.mean(1)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxquad.control.params import AXES
-from jaxquad.files import atomic_savefig, atomic_write, write_json
+from jaxquad.jobs.files import atomic_savefig, atomic_write, write_json
 
 __all__ = [
     "atomic_write",

@@ -32,7 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from jaxquad.files import atomic_write
+from jaxquad.jobs.files import atomic_write
 from jaxquad.tune import strategies
 from jaxquad.tune.config import parse_budget
 from jaxquad.tune.objective import Assessment, assess

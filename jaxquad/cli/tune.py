@@ -14,7 +14,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from jaxquad.cli.paths import check_out_dir
+from jaxquad.cli import env
 
 __all__ = ["add_parser", "run"]
 
@@ -25,7 +25,9 @@ def add_parser(subparsers):
         "config", nargs="?", help="tuning TOML (docs/tuning.md); default: the default problem"
     )
     t.add_argument("--out", required=True, help="output directory (new or empty)")
-    t.add_argument("--controller", choices=["ptcm", "cmtc"], help="overrides the config's")
+    from jaxquad.control import registry
+
+    t.add_argument("--controller", choices=registry.CONTROLLERS, help="overrides the config's")
     t.add_argument("--method", choices=["cmaes", "gradient", "random", "hybrid"])
     t.add_argument("--budget", help="wall clock (90s, 10m, 1h) or generations (40g)")
     t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pkl")
@@ -34,34 +36,42 @@ def add_parser(subparsers):
     return t
 
 
-def _check_out(out: Path, resume: bool):
-    import jaxquad as jq
+def job_text(cfg) -> str:
+    """The tuning's resolved configuration as it is kept in ``DIR/config.toml`` (every
+    default filled in; ``budget`` left out: a resumed run may be given another)."""
+    from jaxquad.jobs.record import to_toml
+
+    def drop_none(x):
+        if isinstance(x, dict):
+            return {k: drop_none(v) for k, v in x.items() if v is not None}
+        return [drop_none(v) for v in x] if isinstance(x, list) else x
+
+    return to_toml(drop_none(cfg.model_dump(mode="json", exclude={"budget"})))
+
+
+def _check_out(out: Path, text: str, resume: bool) -> None:
+    from jaxquad.config import ConfigError
+    from jaxquad.jobs.outdir import check_job
     from jaxquad.tune.study import CHECKPOINT
 
-    if out.exists() and not out.is_dir():
-        raise jq.ConfigError(f"--out '{out}': not a directory")
-    busy = out.exists() and any(out.iterdir())
-    if busy and not resume:
-        raise jq.ConfigError(f"--out '{out}': directory is not empty (use --resume to continue)")
-    if resume and busy and not (out / CHECKPOINT).exists():
-        raise jq.ConfigError(f"--resume: no {CHECKPOINT} in '{out}'")
-    check_out_dir(out)
+    check_job(out, text, resume, force=False, what="tuning", force_hint=False)
+    if resume and out.exists() and any(out.iterdir()) and not (out / CHECKPOINT).exists():
+        raise ConfigError(f"--resume: no {CHECKPOINT} in '{out}'")
 
 
 def run(args) -> int:
     import time
 
     started = time.perf_counter()  # the wall-clock budget counts from here
-    import jax
 
     from jaxquad.tune.config import load_tune_config
 
     over = {"controller": args.controller, "method": args.method, "budget": args.budget}
     cfg = load_tune_config(args.config, over)
     out = Path(args.out)
-    _check_out(out, args.resume)
-    if cfg.dtype == "float64":
-        jax.config.update("jax_enable_x64", True)  # the entry point's precision step
+    text = job_text(cfg)
+    _check_out(out, text, args.resume)
+    env.enable_x64(cfg.dtype)
 
     from tqdm import tqdm
 
@@ -95,6 +105,9 @@ def run(args) -> int:
         f"generation, validation every {cfg.validation.every}",
         flush=True,
     )
+    from jaxquad.jobs.outdir import prepare_job
+
+    prepare_job(out, text, force=False, chunks=False)
     res = tune(cfg, out, resume=args.resume, progress=progress, started=started)
     if bar is not None:
         bar.close()

@@ -10,9 +10,10 @@ chunks going round-robin to the devices.
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
+
+from jaxquad.cli import env
 
 __all__ = ["add_parser", "run"]
 
@@ -21,7 +22,10 @@ def add_parser(subparsers):
     r = subparsers.add_parser("report", help="Monte Carlo robustness report (HTML + JSON + PNG)")
     r.add_argument("--config", help="report TOML or simulate TOML (docs/reports.md)")
     r.add_argument("--gains", help="a tuner gains.toml ([ptcm] / [cmtc] gains)")
-    r.add_argument("--controller", choices=["ptcm", "cmtc", "both"], help="default both")
+    from jaxquad.control import registry
+
+    choices = [*registry.CONTROLLERS, "both"]
+    r.add_argument("--controller", choices=choices, help="default both")
     r.add_argument("--seeds", type=int, help="number of seeds, from 0 (default 4096)")
     r.add_argument("--duration", type=float, help="seconds (default 80)")
     r.add_argument("--dtype", choices=["float32", "float64"], help="default float32")
@@ -45,7 +49,10 @@ def _flags(args) -> dict:
     ):
         if v is not None and not ok(v):
             raise jq.ConfigError(f"{flag} {v}: out of range, need {rng}")
-    ctrl = {"both": ["ptcm", "cmtc"], None: None}.get(args.controller, [args.controller])
+    from jaxquad.control import registry
+
+    both = list(registry.CONTROLLERS)
+    ctrl = {"both": both, None: None}.get(args.controller, [args.controller])
     return {
         "controllers": ctrl,
         "seeds": args.seeds,
@@ -55,29 +62,19 @@ def _flags(args) -> dict:
     }
 
 
-def _host_devices() -> None:
-    """One XLA CPU device per core (read when JAX creates its CPU backend)."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" not in flags:
-        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
-
-
 def run(args) -> int:
+    from jaxquad.jobs.outdir import check_job
+    from jaxquad.jobs.record import fingerprint
     from jaxquad.report.config import load_report_config, resolved_text
-    from jaxquad.sweep.cli import check_out
-    from jaxquad.sweep.outputs import fingerprint
 
     cfg, base_cfg = load_report_config(args.config, _flags(args), args.gains)
     text = resolved_text(cfg, base_cfg)
     out = Path(args.out)
-    check_out(out, text, args.resume, args.force, what="report")
-    _host_devices()
-
+    check_job(out, text, args.resume, args.force, what="report")
+    env.host_devices()
+    env.enable_x64(cfg.sim.dtype)
     import jax
 
-    if cfg.sim.dtype == "float64" and not jax.config.jax_enable_x64:
-        jax.config.update("jax_enable_x64", True)  # entry-point choice, before any array
     from jaxquad.report import study
 
     study.prepare(out, text, args.force)

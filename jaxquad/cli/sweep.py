@@ -15,20 +15,9 @@ import sys
 import time
 from pathlib import Path
 
-from jaxquad.cli.paths import check_out_dir
+from jaxquad.cli import env
 
 __all__ = ["add_parser", "run", "run_merge", "parse_shard"]
-
-#: files a sweep owns in its DIR (``--force`` removes these, nothing else)
-OWNED = (
-    "results.csv",
-    "summary.csv",
-    "config.toml",
-    "manifest.json",
-    "heatmap.png",
-    "metric_vs_parameter.png",
-    "ranking.png",
-)
 
 
 def add_parser(subparsers):
@@ -82,38 +71,6 @@ def _processes(args) -> tuple[int, int] | None:
     return args.process_id, args.num_processes
 
 
-def check_out(out: Path, text: str | None, resume: bool, force: bool, what: str = "sweep") -> None:
-    """DIR must be new or empty, or hold this very sweep (``--resume``), or ``--force``
-    (``what``: the kind of job in messages; ``jaxquad report`` shares this check)."""
-    import jaxquad as jq
-
-    if out.exists() and not out.is_dir():
-        raise jq.ConfigError(f"--out '{out}': not a directory")
-    busy = out.exists() and any(out.iterdir())
-    if busy and not (resume or force):
-        raise jq.ConfigError(f"--out '{out}': not empty (use --resume to continue or --force)")
-    if busy and resume:
-        cfg_file = out / "config.toml"
-        if not cfg_file.exists():
-            raise jq.ConfigError(f"--resume: no config.toml in '{out}' (not a {what} directory)")
-        if cfg_file.read_text() != text:
-            raise jq.ConfigError(f"--resume: '{cfg_file}' is a different {what} (use --force)")
-    check_out_dir(out)
-
-
-def prepare_out(out: Path, text: str, force: bool) -> None:
-    from jaxquad.files import atomic_write
-
-    out.mkdir(parents=True, exist_ok=True)
-    if force:
-        for name in OWNED:
-            (out / name).unlink(missing_ok=True)
-        for f in (out / "chunks").glob("*.npz") if (out / "chunks").exists() else ():
-            f.unlink()
-    (out / "chunks").mkdir(exist_ok=True)
-    atomic_write(out / "config.toml", text)
-
-
 def _barrier(name: str, out: Path, text: str) -> None:
     """All processes meet (jax.distributed's coordination service; else poll config.toml)."""
     try:
@@ -134,34 +91,25 @@ def run(args) -> int:
     procs = _processes(args)
     out = Path(args.out)
 
+    env.host_devices()
     import jax
 
     if procs is not None:
         jax.distributed.initialize(args.coordinator, procs[1], procs[0])
-    if cfg.sim.dtype == "float64" and not jax.config.jax_enable_x64:
-        jax.config.update("jax_enable_x64", True)  # entry-point choice, before any array
+    env.enable_x64(cfg.sim.dtype)
+    from jaxquad.jobs import chunk_path, fingerprint
+    from jaxquad.jobs.outdir import check_job, prepare_job
     from jaxquad.sweep import outputs
     from jaxquad.sweep import run as runner
-    from jaxquad.sweep.sets import make_base, point_sets
-    from jaxquad.sweep.space import points, target
+    from jaxquad.sweep.api import OWNED, preflight
 
-    space = points(cfg)
-    plan = runner.plan(cfg, len(space.values))
-    text = outputs.to_toml(outputs.resolved(cfg, base_cfg, plan.chunk))
-    check_out(out, text, args.resume, args.force)
-    family = cfg.disturbance_family()
-    for name in cfg.controllers:  # every point valid for every controller, before writing
-        b = make_base(name, base_cfg, family)
-        tg = [
-            target(q.name, cfg.controllers, f"parameters[{i}].name")
-            for i, q in enumerate(cfg.parameters)
-        ]
-        point_sets(b, tg, [q.mode for q in cfg.parameters], space.values)
+    space, plan, text = preflight(cfg, base_cfg)
+    check_job(out, text, args.resume, args.force, what="sweep")
     pid, nproc = procs or (0, 1)
     if nproc > 1:
         _barrier("checked", out, text)
     if pid == 0:
-        prepare_out(out, text, args.force)
+        prepare_job(out, text, args.force, OWNED)
     if nproc > 1:
         _barrier("prepared", out, text)
     mine = runner.select(plan, shard, (pid, nproc))
@@ -173,11 +121,11 @@ def run(args) -> int:
         + (f", process {pid}/{nproc}" if nproc > 1 else ""),
         flush=True,
     )
-    fp = outputs.fingerprint(text)
+    fp = fingerprint(text)
     try:
         stats = runner.run_chunks(cfg, base_cfg, space, out, mine, fp, not args.quiet)
     except KeyboardInterrupt:
-        done = sum(runner.chunk_path(out, c).exists() for c in shard_ids)
+        done = sum(chunk_path(out, c).exists() for c in shard_ids)
         print(
             f"interrupted: {done}/{len(shard_ids)} chunks in {out}; rerun with --resume",
             file=sys.stderr,
@@ -187,19 +135,13 @@ def run(args) -> int:
         print(f"process {pid}: {stats['chunks_run']} chunks written to {out / 'chunks'}")
         return 0
     deadline = time.monotonic() + args.wait
-    while missing := [c for c in shard_ids if not runner.chunk_path(out, c).exists()]:
+    while missing := [c for c in shard_ids if not chunk_path(out, c).exists()]:
         if time.monotonic() > deadline:
             print(f"jaxquad: error: {len(missing)} chunks missing after --wait", file=sys.stderr)
             return 1
         time.sleep(0.2)
-    rate = stats["env_steps"] / stats["run_s"] if stats["run_s"] else None
-    extra = dict(
-        shard=f"{shard[0]}/{shard[1]}",
-        processes=nproc,
-        fingerprint=fp,
-        **stats,
-        env_steps_per_s=rate,
-    )
+    rate = stats["env_steps_per_s"]
+    extra = dict(shard=f"{shard[0]}/{shard[1]}", processes=nproc, fingerprint=fp, **stats)
     written = outputs.finish(out, cfg, space, plan, shard_ids, extra)
     print(
         f"{stats['chunks_run']} chunks run ({stats['chunks_skipped']} already done): compile "
