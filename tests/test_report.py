@@ -298,7 +298,13 @@ def test_kill_9_then_resume_is_bit_identical(ptcm8, tmp_path):
     done = sorted(f.name for f in (killed / "chunks").glob("*.npz"))
     assert done == ["chunk_00000.npz"] and not (killed / "report.json").exists()
     assert main(["report", "--config", str(cfg), "--out", str(killed)]) == 2  # busy DIR
+    f0 = killed / "chunks" / done[0]
+    before = (f0.stat().st_mtime_ns, f0.read_bytes())
     _ok(_report("--config", cfg, "--out", killed, "--resume"))
+    # resumed, not restarted: chunk 0 was not written again, only chunk 1 was run
+    assert (f0.stat().st_mtime_ns, f0.read_bytes()) == before
+    run = json.loads((killed / "report.json").read_text())["run"]
+    assert (run["chunks_skipped"], run["chunks_run"]) == (1, 1)
     # the same report as an uninterrupted run (one of another chunk size: the same numbers)
     assert _comparable(killed) == _comparable(ptcm8)
     pngs = sorted(f.name for f in ptcm8.glob("*.png"))

@@ -7,6 +7,7 @@ suite's persistent JAX compilation cache (``JAXQUAD_TEST_JAX_CACHE``, conftest.p
 only the first run of this file compiles.
 """
 
+import json
 import os
 import signal
 import socket
@@ -300,11 +301,17 @@ def test_kill_9_then_resume_is_bit_identical(reference, tmp_path):
     os.kill(p.pid, signal.SIGKILL)
     p.wait()
     assert p.returncode == -signal.SIGKILL
-    done = sorted(f.name for f in (out / "chunks").glob("*.npz"))
+    done = sorted((out / "chunks").glob("*.npz"))
     assert 1 <= len(done) < 3 and not (out / "results.csv").exists()
+    before = {f.name: (f.stat().st_mtime_ns, f.read_bytes()) for f in done}
     _ok(_sweep(SMOKE, "--out", out, "--resume", stdout=subprocess.PIPE, stderr=subprocess.PIPE))
     for f in ("results.csv", "summary.csv"):
         assert (out / f).read_bytes() == (reference / f).read_bytes(), f
+    # resumed, not restarted: the chunks on disk were not written again, the rest were run
+    after = {f.name: (f.stat().st_mtime_ns, f.read_bytes()) for f in done}
+    assert after == before
+    man = json.loads((out / "manifest.json").read_text())
+    assert (man["chunks_skipped"], man["chunks_run"]) == (len(done), 3 - len(done))
 
 
 def test_shards_merge_to_the_unsharded_table(reference, tmp_path, capsys):
@@ -334,11 +341,45 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_two_jax_distributed_processes(reference, tmp_path):
+_PROBE = """
+import sys, jax
+jax.distributed.initialize(sys.argv[1], 2, int(sys.argv[2]))
+print(jax.process_count())
+jax.distributed.shutdown()
+"""
+
+
+def _skip_unless_distributed_starts(tmp_path):
+    """Skip only when two processes cannot start ``jax.distributed`` on this machine (seen
+    before the sweep runs, so a sweep that fails under it fails the test)."""
     import jax
 
     if not hasattr(jax, "distributed"):
         pytest.skip("jax.distributed is not available in this JAX")
+    addr = f"127.0.0.1:{_free_port()}"
+    probes = [
+        subprocess.Popen(
+            [sys.executable, "-c", _PROBE, addr, str(i)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=_env(),
+        )
+        for i in range(2)
+    ]
+    try:
+        outs = [p.communicate(timeout=120) for p in probes]
+    except subprocess.TimeoutExpired:
+        for p in probes:
+            p.kill()
+        pytest.skip("jax.distributed did not start on this machine within 120 s")
+    if any(p.returncode for p in probes) or [o.strip() for o, _ in outs] != ["2", "2"]:
+        err = (outs[0][1] or outs[1][1]).strip().splitlines()[-1:]
+        pytest.skip(f"jax.distributed cannot start on this machine: {err}")
+
+
+def test_two_jax_distributed_processes(reference, tmp_path):
+    _skip_unless_distributed_starts(tmp_path)
     out = tmp_path / "dist"
     port = _free_port()
     procs = [
@@ -359,9 +400,6 @@ def test_two_jax_distributed_processes(reference, tmp_path):
         for i in range(2)
     ]
     outs = [p.communicate(timeout=300) for p in procs]
-    if any(p.returncode for p in procs) and any("distributed" in e.lower() for _, e in outs):
-        err = outs[0][1].strip().splitlines()[-1:] if outs[0][1] else ""
-        pytest.skip(f"jax.distributed unavailable on CPU here: {err}")
-    assert [p.returncode for p in procs] == [0, 0], outs
+    assert [p.returncode for p in procs] == [0, 0], outs  # the runtime started: a failure fails
     for f in ("results.csv", "summary.csv"):
         assert (out / f).read_bytes() == (reference / f).read_bytes(), f

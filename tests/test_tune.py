@@ -12,6 +12,7 @@ import csv
 import json
 import os
 import pickle
+import shutil
 import signal
 import subprocess
 import sys
@@ -147,6 +148,23 @@ def test_resume_after_kill_is_bit_identical(smoke_run, tmp_path):
     study = json.loads((out / "study.json").read_text())
     assert study["resumed_from"] == killed_at
     assert study["generations_run"] == 8 - killed_at  # what was skipped
+
+
+def test_resume_refuses_another_configuration(smoke_run, tmp_path, capsys):
+    """``--resume`` on a tuning directory of another configuration: exit 2, one line naming
+    the directory's config.toml, and nothing in DIR changes; another ``--budget`` is the
+    same tuning (a resumed run may be given more time)."""
+    ref, _ = smoke_run
+    out = tmp_path / "copy"
+    shutil.copytree(ref, out)
+    before = {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()}
+    other = _variant(tmp_path, "other.toml", seed=1)
+    assert main(["tune", str(other), "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "config.toml" in err[0] and "different tuning" in err[0], err
+    assert {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()} == before
+    text = (out / "config.toml").read_text()
+    assert "budget" not in text and tomllib.loads(text)["seed"] == 0
 
 
 @pytest.mark.parametrize(

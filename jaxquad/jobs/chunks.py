@@ -26,7 +26,9 @@ from tqdm.auto import tqdm
 
 from jaxquad.jobs.files import atomic_savez
 
-__all__ = ["chunk_path", "read_chunk", "write_chunk", "missing", "workers", "run_chunks"]
+__all__ = [
+    "chunk_path", "read_chunk", "write_chunk", "missing", "workers", "map_chunks", "run_chunks",
+]  # fmt: skip
 
 
 def chunk_path(out: Path, c: int) -> Path:
@@ -53,6 +55,38 @@ def workers(devs: list) -> list:
     host device (XLA:CPU runs calls from several threads at once, so N workers keep N
     cores busy with one compile instead of N); elsewhere one worker per device."""
     return [devs[0]] * len(devs) if devs[0].platform == "cpu" else list(devs)
+
+
+def map_chunks(todo: list[int], fn, slots: list) -> None:
+    """``fn(c, device)`` for every chunk ``c`` of ``todo``: one worker thread per entry of
+    ``slots`` (:func:`workers`), worker ``w`` taking chunks ``w, w + n, w + 2n, ...``. The
+    first error (or Ctrl-C) stops the workers after the chunks in flight, and is raised.
+    What :func:`run_chunks` runs its chunks on, and the tuner its in-memory evaluations."""
+    stop = threading.Event()
+    n = max(1, min(len(slots), len(todo)))
+
+    def worker(w: int) -> None:
+        try:
+            for c in todo[w::n]:
+                if stop.is_set():
+                    return
+                fn(c, slots[w])
+        except BaseException:
+            stop.set()
+            raise
+
+    if n == 1:
+        worker(0)
+        return
+    pool = ThreadPoolExecutor(n)
+    try:
+        for f in [pool.submit(worker, w) for w in range(n)]:
+            f.result()
+    except BaseException:
+        stop.set()
+        raise
+    finally:
+        pool.shutdown(wait=False)
 
 
 def run_chunks(
@@ -99,28 +133,9 @@ def run_chunks(
         if pause:
             time.sleep(pause)
 
-    stop = threading.Event()
-
-    def worker(w: int) -> None:  # worker w takes chunks w, w + n, w + 2n, ... of the to-do
-        try:
-            for c in todo[w :: len(slots)]:
-                if stop.is_set():
-                    return
-                one(c, slots[w])
-        except BaseException:
-            stop.set()
-            raise
-
-    n = max(1, min(len(slots), len(todo)))
-    pool = ThreadPoolExecutor(n)
     try:
-        for f in [pool.submit(worker, w) for w in range(n)]:
-            f.result()
-    except BaseException:
-        stop.set()
-        raise
+        map_chunks(todo, one, slots)
     finally:
-        pool.shutdown(wait=False)
         bar.close()
     stats["env_steps_per_s"] = stats["env_steps"] / stats["run_s"] if stats["run_s"] else None
     return stats

@@ -8,7 +8,8 @@ augmented Lagrangian), :mod:`~jaxquad.tune.problem` (the evaluations on the publ
 evaluation), :mod:`~jaxquad.tune.strategies` (CMA-ES, random, gradient, hybrid behind one
 ask/tell interface), :mod:`~jaxquad.tune.study` (budget, validation, the pick,
 checkpoints), :mod:`~jaxquad.tune.heldout` (the test evaluation),
-:mod:`~jaxquad.tune.outputs` (the command: :mod:`jaxquad.cli.tune`). Importing it initialises nothing.
+:mod:`~jaxquad.tune.outputs`; the command is :mod:`jaxquad.cli.tune`. Importing it
+initialises nothing.
 """
 
 from jaxquad.tune.api import TuneOutcome, tune

@@ -6,8 +6,9 @@ A draw ``(seed, scale)`` is the family's scenario of ``seed`` with the amplitude
 :data:`~jaxquad.tune.config.STRESS_SCALED` times ``scale`` (traced: one program for every
 scale). The base gains run on the same draws as every candidate, in the same program, as
 exact values (not ``exp(log(gain))``). On CPU the lanes are split into equal chunks called
-from one thread per core on one compiled program (XLA:CPU runs calls from several threads
-side by side); a lane's numbers do not depend on the others, so the split changes nothing.
+from one thread per core on one compiled program (:func:`jaxquad.jobs.map_chunks`, the
+chunk runner's worker pool: XLA:CPU runs calls from several threads side by side); a
+lane's numbers do not depend on the others, so the split changes nothing.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxquad as jq
+from jaxquad.jobs.chunks import map_chunks
 from jaxquad.sim import evaluate_pairs
 from jaxquad.tune.config import STRESS_SCALED, TuneConfig
 from jaxquad.tune.objective import lagrangian
@@ -101,7 +103,9 @@ class Problem(NamedTuple):
         fn = _forward_program(self.controller, structure, self.sim(section), self.space)
         ranges = self.family.ranges(self.dtype)
 
-        def call(w):
+        parts = [None] * n_calls
+
+        def call(w, _device):
             i = idx[w * per : (w + 1) * per]
             m = fn(
                 self.params,
@@ -112,13 +116,9 @@ class Problem(NamedTuple):
                 jnp.asarray(sc[i], self.dtype),
                 jnp.asarray(is_base[i]),
             )
-            return jax.tree.map(lambda a: np.asarray(a, np.float64), m._asdict())
+            parts[w] = jax.tree.map(lambda a: np.asarray(a, np.float64), m._asdict())
 
-        if W == 1:
-            parts = [call(c) for c in range(n_calls)]
-        else:
-            with ThreadPoolExecutor(W) as pool:
-                parts = list(pool.map(call, range(n_calls)))
+        map_chunks(list(range(n_calls)), call, [jax.devices()[0]] * W)
         m = {k: np.concatenate([p[k] for p in parts])[:L] for k in parts[0]}
         m = {k: v.reshape(P + 1, S, *v.shape[1:]) for k, v in m.items()}
         return {k: v[:P] for k, v in m.items()}, {k: v[P] for k, v in m.items()}
