@@ -190,7 +190,7 @@ def test_resume_refuses_another_configuration(smoke_run, tmp_path, capsys):
         ({"objective": {"alpha": 1.0}}, "objective.alpha"),
         ({"objective": {"tolerance": -0.1}}, "objective.tolerance"),
         ({"objective": {"max_seed_ratio": 0.5}}, "objective.max_seed_ratio"),
-        ({"objective": {"constrained": ["u5"]}}, "objective.constrained.0"),
+        ({"objective": {"constrained": ["u5"]}}, "objective.constrained[0]"),
         ({"objective": {"constrained": ["u2", "u2"]}}, "objective.constrained"),
         ({"train": {"seeds": 0}}, "train.seeds"),
         ({"train": {"window": [0.3, 0.2]}}, "train.window"),

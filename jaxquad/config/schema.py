@@ -35,7 +35,9 @@ from jaxquad.fuzzy import METHODS
 from jaxquad.plant.reference import INITIAL_X
 from jaxquad.plant.scenario import Scenario
 
-__all__ = ["Config", "ConfigError", "load_config", "parse_config", "enable_x64_if_needed"]
+__all__ = [
+    "Config", "ConfigError", "load_config", "parse_config", "enable_x64_if_needed", "format_error",
+]  # fmt: skip
 
 Vec6 = Annotated[list[float], Field(min_length=6, max_length=6)]
 Pos = Annotated[float, Field(gt=0)]
@@ -206,12 +208,37 @@ class Config(_M):
         return build.cmtc_gains(self)
 
 
-def _one_line(err: ValidationError) -> str:
-    e = err.errors()[0]
-    loc = ".".join(str(x) for x in e["loc"])
+_TYPE_TAGS = ("float", "int", "str", "bool")
+
+
+def _model_names() -> set[str]:
+    """Names of the pydantic models (what pydantic puts in a union error's path)."""
+    out, todo = set(), [BaseModel]
+    while todo:
+        for c in todo.pop().__subclasses__():
+            out.add(c.__name__)
+            todo.append(c)
+    return out
+
+
+def format_error(err: ValidationError) -> str:
+    """The one-line message of every config schema: ``config field '<path>': <msg>``, the
+    path spelled ``section.key[index].key``. Of a union's errors (``int | {start, count}``,
+    ``float | list``) the one of the member the input was meant for is kept (not a "wrong
+    type" error, if there is one) and the members' names are left out of the path; a
+    validator's own message (already ``config field '...'``) is kept as it is."""
+    errs = err.errors()
+    e = next((x for x in errs if not x["type"].endswith(("_type", "_parsing"))), errs[0])
     msg = e["msg"].removeprefix("Value error, ")
-    more = f" (and {len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
-    return f"config field '{loc}': {msg}{more}"
+    if msg.startswith("config field "):
+        return msg
+    loc = ""
+    for x in e["loc"]:
+        if isinstance(x, int):
+            loc += f"[{x}]"
+        elif not (x in _TYPE_TAGS or "[" in x or x in _model_names()):  # not a union member
+            loc += f".{x}"
+    return f"config field '{loc.lstrip('.') or '(top level)'}': {msg}"
 
 
 def parse_config(data: dict) -> Config:
@@ -219,7 +246,7 @@ def parse_config(data: dict) -> Config:
     try:
         cfg = Config.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_one_line(err)) from None
+        raise ConfigError(format_error(err)) from None
     if cfg.sim.duration < cfg.sim.dt:
         raise ConfigError(
             f"config field 'sim.duration': must be at least one step (dt = {cfg.sim.dt:g} s)"

@@ -24,6 +24,7 @@ from pydantic import Field, ValidationError
 
 import jaxquad as jq
 from jaxquad.config import parse_config, read_toml
+from jaxquad.config.schema import format_error
 from jaxquad.config.sections import Seeds, base_config, merge
 from jaxquad.config.sections import Sim as _SweepSim
 from jaxquad.config.sections import Strict as _M
@@ -101,15 +102,7 @@ def _validate(data: dict, root: Path | None) -> tuple[ReportConfig, jq.Config]:
     try:
         cfg = ReportConfig.model_validate(data)
     except ValidationError as err:
-        errs = err.errors()
-        if isinstance(data.get("seeds"), dict):  # int | {start, count}: the table's error
-            errs = [x for x in errs if x["loc"][:2] == ("seeds", "Seeds")] or errs
-        e = errs[0]
-        parts = list(e["loc"])
-        if parts[:1] == ["seeds"]:  # int | {start, count}: drop the union member's name
-            parts = ["seeds", *parts[2:]]
-        loc = "".join(f"[{x}]" if isinstance(x, int) else f".{x}" for x in parts)
-        _fail(loc.lstrip(".") or "(top level)", e["msg"].removeprefix("Value error, "))
+        raise jq.ConfigError(format_error(err)) from None
     if isinstance(cfg.seeds, int):
         cfg.seeds = Seeds(start=0, count=cfg.seeds)
     if cfg.seeds.start + cfg.seeds.count > 2**31:

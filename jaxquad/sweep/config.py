@@ -17,7 +17,7 @@ from typing import Annotated, Literal
 from pydantic import Field, ValidationError, model_validator
 
 import jaxquad as jq
-from jaxquad.config.schema import read_toml
+from jaxquad.config.schema import format_error, read_toml
 from jaxquad.config.sections import FieldError as _Field
 from jaxquad.config.sections import Seeds, Sim, Strict, base_config, base_data
 
@@ -159,13 +159,7 @@ def parse_sweep_config(data: dict, root: Path | None = None) -> tuple[SweepConfi
     try:
         cfg = SweepConfig.model_validate(data)
     except ValidationError as err:
-        e = err.errors()[0]
-        msg = e["msg"].removeprefix("Value error, ")
-        if msg.startswith("config field "):
-            raise jq.ConfigError(msg) from None
-        loc = "".join(f"[{x}]" if isinstance(x, int) else f".{x}" for x in e["loc"])
-        loc = loc.lstrip(".") or "(top level)"
-        raise jq.ConfigError(f"config field '{loc}': {msg}") from None
+        raise jq.ConfigError(format_error(err)) from None
     return cfg, base_config(cfg, root)
 
 

@@ -16,7 +16,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 import jaxquad as jq
-from jaxquad.config.schema import read_toml
+from jaxquad.config.schema import format_error, read_toml
 
 __all__ = [
     "DEFAULT_VARIABLES",
@@ -263,24 +263,11 @@ class _Field(ValueError):
         super().__init__(f"config field '{field}': {msg}")
 
 
-def _union_tag(part: str) -> bool:
-    return part in ("float", "int", "str", "bool") or "[" in part
-
-
 def parse_tune_config(data: dict) -> TuneConfig:
     try:
         return TuneConfig.model_validate(data)
     except ValidationError as err:
-        errs = err.errors()
-        # a union (scalar | list) reports one error per member: prefer one that is not
-        # "wrong type", i.e. the member the input was meant for
-        e = next((x for x in errs if not x["type"].endswith(("_type", "_parsing"))), errs[0])
-        msg = e["msg"].removeprefix("Value error, ")
-        if msg.startswith("config field "):
-            raise jq.ConfigError(msg) from None
-        parts = [str(x) for x in e["loc"] if not _union_tag(str(x))]
-        loc = ".".join(parts) or "(top level)"
-        raise jq.ConfigError(f"config field '{loc}': {msg}") from None
+        raise jq.ConfigError(format_error(err)) from None
 
 
 def load_tune_config(path: str | Path | None, overrides: dict | None = None) -> TuneConfig:
