@@ -16,6 +16,7 @@ initialises no JAX backend, switches no ``jax.config`` flag and picks no plottin
 """
 
 from jaxquad import batch, fuzzy
+from jaxquad._version import __version__ as __version__
 from jaxquad.api import make, rollout
 from jaxquad.batch import grid_gains, stack_gains
 from jaxquad.config import Config, ConfigError, enable_x64_if_needed, load_config
@@ -25,8 +26,6 @@ from jaxquad.control.ptcm import PTCMParams, ptcm
 from jaxquad.control.registry import CONTROLLERS
 from jaxquad.plant import DisturbanceFamily, Scenario, family, paper_scenario
 from jaxquad.sim import SimConfig, evaluate, from_lanes, to_lanes
-
-__version__ = "0.1.0"
 
 __all__ = [
     "AXES",

@@ -117,3 +117,11 @@ def test_no_import_circles():
         if m not in facades and m not in state:
             visit(m)
     assert not cycles, cycles
+
+
+def test_jobs_import_the_modules_they_use_not_the_facade():
+    """``import jaxquad`` (the facade) is for users; tune, sweep, report and jobs import the
+    modules they use (so an import reads as a dependency)."""
+    bad = {(m, i) for m, deps in GRAPH.items() if _floor(m) in UPPER | {"jobs"} for i in deps}
+    bad = {(m, i) for m, i in bad if i == "jaxquad"}
+    assert not bad, sorted(bad)

@@ -114,14 +114,9 @@ def _bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from importlib.metadata import PackageNotFoundError, version
-
+    from jaxquad._version import __version__ as ver
     from jaxquad.control import registry
 
-    try:
-        ver = version("jaxquad")
-    except PackageNotFoundError:  # a source tree that was never installed
-        ver = "unknown"
     p = _Parser(prog="jaxquad", description=DESCRIPTION, epilog=EPILOG,
                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     p.add_argument("--version", action="version", version=f"jaxquad {ver}")

@@ -76,12 +76,12 @@ def environment() -> dict:
     count, process count and git revision (what a manifest or report records)."""
     import jax
 
-    import jaxquad
+    from jaxquad._version import __version__
 
     dev = jax.devices()[0]
     return dict(
         command=" ".join(["jaxquad", *sys.argv[1:]]) if sys.argv else "",
-        jaxquad=jaxquad.__version__,
+        jaxquad=__version__,
         jax=jax.__version__,
         numpy=np.__version__,
         python=platform.python_version(),

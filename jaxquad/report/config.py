@@ -22,14 +22,14 @@ from typing import Annotated, Literal
 
 from pydantic import Field, ValidationError
 
-import jaxquad as jq
 from jaxquad.config import parse_config, read_toml
-from jaxquad.config.schema import format_error
+from jaxquad.config.schema import Config, ConfigError, format_error
 from jaxquad.config.sections import Seeds, base_config, merge
 from jaxquad.config.sections import Sim as _SweepSim
 from jaxquad.config.sections import Strict as _M
 from jaxquad.jobs.record import to_toml
-from jaxquad.plant.family import check_family
+from jaxquad.plant.family import DisturbanceFamily, check_family
+from jaxquad.sim.closed_loop import SimConfig
 
 __all__ = ["ReportConfig", "load_report_config", "resolved_text", "SIMULATE_SECTIONS"]
 
@@ -70,12 +70,12 @@ class ReportConfig(_M):
     family: dict[str, float | int | bool | list[float]] = {}
     report: Presentation = Presentation()
 
-    def sim_config(self) -> jq.SimConfig:
+    def sim_config(self) -> SimConfig:
         """The Monte Carlo rollout: default windows [0, T] and [10, T] (T > 10), the error
         traces decimated to ``report.envelope_hz``."""
         s = self.sim
         w = None if s.windows is None else tuple(map(tuple, s.windows))
-        return jq.SimConfig(
+        return SimConfig(
             dt=s.dt,
             duration=s.duration,
             windows=w,
@@ -86,8 +86,8 @@ class ReportConfig(_M):
     def decimation(self, hz: float) -> int:
         return max(1, round(1.0 / (hz * self.sim.dt)))
 
-    def disturbance_family(self) -> jq.DisturbanceFamily:
-        return jq.DisturbanceFamily.from_mapping(self.family)
+    def disturbance_family(self) -> DisturbanceFamily:
+        return DisturbanceFamily.from_mapping(self.family)
 
     @property
     def seed_list(self) -> list[int]:
@@ -95,14 +95,14 @@ class ReportConfig(_M):
 
 
 def _fail(field: str, msg: str):
-    raise jq.ConfigError(f"config field '{field}': {msg}")
+    raise ConfigError(f"config field '{field}': {msg}")
 
 
-def _validate(data: dict, root: Path | None) -> tuple[ReportConfig, jq.Config]:
+def _validate(data: dict, root: Path | None) -> tuple[ReportConfig, Config]:
     try:
         cfg = ReportConfig.model_validate(data)
     except ValidationError as err:
-        raise jq.ConfigError(format_error(err)) from None
+        raise ConfigError(format_error(err)) from None
     if isinstance(cfg.seeds, int):
         cfg.seeds = Seeds(start=0, count=cfg.seeds)
     if cfg.seeds.start + cfg.seeds.count > 2**31:
@@ -128,7 +128,7 @@ def _validate(data: dict, root: Path | None) -> tuple[ReportConfig, jq.Config]:
     return cfg, base_cfg
 
 
-def _nominal(base_cfg: jq.Config):
+def _nominal(base_cfg: Config):
     """A stand-in with the base's nominal plant (what :func:`check_family` reads)."""
     return SimpleNamespace(plant=SimpleNamespace(**base_cfg.plant.model_dump()))
 
@@ -141,7 +141,7 @@ def _is_simulate(data: dict) -> bool:
 
 def load_report_config(
     path: str | Path | None = None, overrides: dict | None = None, gains: str | None = None
-) -> tuple[ReportConfig, jq.Config]:
+) -> tuple[ReportConfig, Config]:
     """Read ``path`` (a report or simulate TOML, or none: defaults), apply the flag
     ``overrides`` (``{"controllers": [...], "seeds": 16, "sim.duration": 2.0, ...}``, None
     values skipped) and the ``--gains`` file; returns the config and its base."""
@@ -164,19 +164,19 @@ def load_report_config(
         frag = read_toml(gains, "--gains file")
         extra = set(frag) - {"ptcm", "cmtc"}
         if extra or not frag:
-            raise jq.ConfigError(
+            raise ConfigError(
                 f"--gains '{gains}': a tuner gains.toml has only [ptcm] / [cmtc] tables"
                 + (f", got {sorted(extra)}" if extra else ", got none")
             )
         try:
             parse_config(frag)
-        except jq.ConfigError as err:
-            raise jq.ConfigError(f"--gains '{gains}': {err}") from None
+        except ConfigError as err:
+            raise ConfigError(f"--gains '{gains}': {err}") from None
         data["base"] = merge(data.get("base", {}), frag)
     return _validate(data, root)
 
 
-def resolved(cfg: ReportConfig, base_cfg: jq.Config) -> dict:
+def resolved(cfg: ReportConfig, base_cfg: Config) -> dict:
     """Every default filled in, seeds as ``{start, count}``, the windows, the base inline."""
     d = cfg.model_dump(exclude={"base_config", "gains", "base"}, exclude_none=True)
     d["sim"]["windows"] = [list(w) for w in cfg.sim_config().windows]
@@ -185,6 +185,6 @@ def resolved(cfg: ReportConfig, base_cfg: jq.Config) -> dict:
     return {**d, "base": base}
 
 
-def resolved_text(cfg: ReportConfig, base_cfg: jq.Config) -> str:
+def resolved_text(cfg: ReportConfig, base_cfg: Config) -> str:
     """:func:`resolved` as TOML (``jaxquad report --config DIR/config.toml`` reruns it)."""
     return "# jaxquad report: resolved configuration\n" + to_toml(resolved(cfg, base_cfg))

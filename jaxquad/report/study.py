@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-import jaxquad as jq
+from jaxquad.api import make
 from jaxquad.batch.results import window_label
 from jaxquad.jobs.files import atomic_write, json_safe, png_bytes
 from jaxquad.jobs.outdir import prepare_job
@@ -120,7 +120,7 @@ def run(
                 for n, r in results.items() if n in programs}  # fmt: skip
         images = figures(cfg, results)
         # the statistics too, while the worst seeds still run (they do not need them)
-        params = {n: jq.make(n, config=base_cfg)[1] for n in results}
+        params = {n: make(n, config=base_cfg)[1] for n in results}
         env = environment()
         command = env.pop("command")
         report = build.report_dict(cfg, base_cfg, results, params, env, text)

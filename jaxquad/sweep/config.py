@@ -16,10 +16,11 @@ from typing import Annotated, Literal
 
 from pydantic import Field, ValidationError, model_validator
 
-import jaxquad as jq
-from jaxquad.config.schema import format_error, read_toml
+from jaxquad.config.schema import Config, ConfigError, format_error, read_toml
 from jaxquad.config.sections import FieldError as _Field
 from jaxquad.config.sections import Seeds, Sim, Strict, base_config, base_data
+from jaxquad.plant.family import DisturbanceFamily
+from jaxquad.sim.closed_loop import SimConfig
 
 __all__ = [
     "SweepConfig",
@@ -110,15 +111,15 @@ class SweepConfig(Strict):
             raise _Field("sample", "needs at least one parameter to sample")
         return self
 
-    def sim_config(self) -> jq.SimConfig:
+    def sim_config(self) -> SimConfig:
         w = None if self.sim.windows is None else tuple(map(tuple, self.sim.windows))
         s = self.sim
-        return jq.SimConfig(
+        return SimConfig(
             dt=s.dt, duration=s.duration, windows=w, max_position_error=s.max_position_error
         )
 
-    def disturbance_family(self) -> jq.DisturbanceFamily:
-        return jq.DisturbanceFamily.from_mapping(self.family)
+    def disturbance_family(self) -> DisturbanceFamily:
+        return DisturbanceFamily.from_mapping(self.family)
 
     @property
     def seed_list(self) -> list[int]:
@@ -152,17 +153,17 @@ def _check_parameter(where: str, p: Parameter, sampled: bool) -> None:
             raise _Field(f"{where}.grid", "log = true needs start > 0 and stop > 0")
 
 
-def parse_sweep_config(data: dict, root: Path | None = None) -> tuple[SweepConfig, jq.Config]:
+def parse_sweep_config(data: dict, root: Path | None = None) -> tuple[SweepConfig, Config]:
     """Validate a sweep mapping; returns it and its base :class:`jaxquad.Config`. Raises
     :class:`jaxquad.ConfigError` (one line naming the field). Parameter names are checked
     by :func:`jaxquad.sweep.space.points`."""
     try:
         cfg = SweepConfig.model_validate(data)
     except ValidationError as err:
-        raise jq.ConfigError(format_error(err)) from None
+        raise ConfigError(format_error(err)) from None
     return cfg, base_config(cfg, root)
 
 
-def load_sweep_config(path: str | Path) -> tuple[SweepConfig, jq.Config]:
+def load_sweep_config(path: str | Path) -> tuple[SweepConfig, Config]:
     """Read and validate a sweep TOML (relative base paths are read next to it)."""
     return parse_sweep_config(read_toml(Path(path), "config file"), Path(path).parent)

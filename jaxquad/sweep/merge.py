@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import jaxquad as jq
+from jaxquad.config.schema import ConfigError
 from jaxquad.jobs.chunks import chunk_path
 from jaxquad.jobs.files import atomic_write
 from jaxquad.jobs.outdir import check_job, prepare_job
@@ -30,17 +30,17 @@ def merge(dirs: list[Path], out: Path, force: bool = False) -> list[str]:
     for d in dirs:
         f = d / "config.toml"
         if not f.is_file():
-            raise jq.ConfigError(f"merge: no config.toml in '{d}' (not a sweep directory)")
+            raise ConfigError(f"merge: no config.toml in '{d}' (not a sweep directory)")
         texts[d] = f.read_text()
     text = texts[dirs[0]]
     for d, t in texts.items():
         if t != text:
-            raise jq.ConfigError(f"merge: '{d}' is a different sweep from '{dirs[0]}'")
+            raise ConfigError(f"merge: '{d}' is a different sweep from '{dirs[0]}'")
     cfg, _ = load_sweep_config(dirs[0] / "config.toml")
     space = points(cfg)
     p = plan(cfg, len(space.values))
     if p.chunk != cfg.chunk:
-        raise jq.ConfigError(f"merge: '{dirs[0]}/config.toml' has chunk {cfg.chunk} != {p.chunk}")
+        raise ConfigError(f"merge: '{dirs[0]}/config.toml' has chunk {cfg.chunk} != {p.chunk}")
     found: dict[int, Path] = {}
     for d in dirs:
         for c in range(p.n_chunks):
@@ -48,14 +48,14 @@ def merge(dirs: list[Path], out: Path, force: bool = False) -> list[str]:
             if not f.exists():
                 continue
             if c in found and found[c].read_bytes() != f.read_bytes():
-                raise jq.ConfigError(f"merge: chunk {c} differs between '{found[c]}' and '{f}'")
+                raise ConfigError(f"merge: chunk {c} differs between '{found[c]}' and '{f}'")
             found.setdefault(c, f)
     missing = [c for c in range(p.n_chunks) if c not in found]
     if missing:
         head = ", ".join(map(str, missing[:8])) + (", ..." if len(missing) > 8 else "")
-        raise jq.ConfigError(f"merge: {len(missing)} of {p.n_chunks} chunks missing ({head})")
+        raise ConfigError(f"merge: {len(missing)} of {p.n_chunks} chunks missing ({head})")
     if any(out.resolve() == d.resolve() for d in dirs):
-        raise jq.ConfigError(f"merge: --out '{out}' is one of the inputs")
+        raise ConfigError(f"merge: --out '{out}' is one of the inputs")
     check_job(out, text, resume=False, force=force, what="sweep")
     prepare_job(out, text, force, OWNED)
     for c, f in sorted(found.items()):

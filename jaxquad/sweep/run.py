@@ -20,10 +20,11 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-import jaxquad as jq
 from jaxquad.batch.engine import compile_per_device, signature
 from jaxquad.jobs.chunks import missing, workers
 from jaxquad.jobs.chunks import run_chunks as run_chunks_
+from jaxquad.sim.batched import evaluate
+from jaxquad.sim.closed_loop import SimConfig
 from jaxquad.sweep.sets import make_base, point_sets
 from jaxquad.sweep.space import target
 
@@ -66,7 +67,7 @@ def select(p: Plan, shard=(0, 1), process=(0, 1)) -> list[int]:
     return mine[process[0] :: process[1]]
 
 
-def _program(base, cfg: jq.SimConfig, args, devs) -> tuple[dict, float]:
+def _program(base, cfg: SimConfig, args, devs) -> tuple[dict, float]:
     """The compiled evaluation of one chunk per device of ``devs`` (the batch engine's
     bounded cache, by value: controller, family structure, SimConfig, shapes); returns
     ``({device: executable}, compile seconds)``."""
@@ -74,7 +75,7 @@ def _program(base, cfg: jq.SimConfig, args, devs) -> tuple[dict, float]:
 
     def make():
         def chunk(params, scenario, seeds, gains, designs, ranges, scenarios):
-            return jq.evaluate(
+            return evaluate(
                 ctrl, params, scenario, seeds, gains, designs, ranges, scenarios, family=fam,
                 cfg=cfg,
             )  # fmt: skip

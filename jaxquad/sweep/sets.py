@@ -11,9 +11,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-import jaxquad as jq
+from jaxquad.api import make
+from jaxquad.config.schema import Config, ConfigError
 from jaxquad.fuzzy import IT2Gaussian
-from jaxquad.plant.family import RANGE_FIELDS, FamilyRanges
+from jaxquad.plant.family import RANGE_FIELDS, DisturbanceFamily, FamilyRanges
 from jaxquad.sweep.space import DESIGN_FIELDS, PLANT_FIELDS, Target, check_family_points
 
 __all__ = ["Base", "make_base", "point_sets"]
@@ -26,13 +27,13 @@ class Base(NamedTuple):
     controller: object
     params: object
     scenario: object
-    family: jq.DisturbanceFamily
+    family: DisturbanceFamily
     design: dict  # the [design] section of the base config (float64 arrays)
     dtype: np.dtype
 
 
-def make_base(name: str, base_cfg: jq.Config, family: jq.DisturbanceFamily) -> Base:
-    ctrl, params, scenario = jq.make(name, config=base_cfg)
+def make_base(name: str, base_cfg: Config, family: DisturbanceFamily) -> Base:
+    ctrl, params, scenario = make(name, config=base_cfg)
     design = {f: np.asarray(getattr(base_cfg.design, f), float) for f in DESIGN_FIELDS}
     return Base(name, ctrl, params, scenario, family, design, np.dtype(scenario.x0.dtype))
 
@@ -101,7 +102,7 @@ def _design(base: Base, d: dict, n: int):
 
 def _check(vals: dict, base: Base, kinds: set, where: str) -> None:
     """Values the library would reject or that make no physical sense -> ConfigError."""
-    bad = lambda msg: jq.ConfigError(f"config field '{where}': {msg}")  # noqa: E731
+    bad = lambda msg: ConfigError(f"config field '{where}': {msg}")  # noqa: E731
     for f, a in vals["gains"].items():
         if np.any(~(a > 0)):
             raise bad(f"gains.{f} must stay > 0 at every point")

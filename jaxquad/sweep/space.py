@@ -25,16 +25,16 @@ from typing import NamedTuple
 
 import numpy as np
 
-import jaxquad as jq
-from jaxquad.control.params import CMTCGains, PTCMGains
-from jaxquad.plant.family import RANGE_FIELDS
+from jaxquad.config.schema import ConfigError
+from jaxquad.control.params import AXES, CMTCGains, PTCMGains
+from jaxquad.plant.family import RANGE_FIELDS, DisturbanceFamily
 
 __all__ = ["Target", "Space", "target", "points"]
 
 _GAINS = {"ptcm": PTCMGains, "cmtc": CMTCGains}
 DESIGN_FIELDS = {
-    "edot_scale": jq.AXES,
-    "s_scale": jq.AXES,
+    "edot_scale": AXES,
+    "s_scale": AXES,
     "att_scale": ("phi", "theta"),
     "sigma_lo": None,
     "sigma_hi": None,
@@ -42,7 +42,7 @@ DESIGN_FIELDS = {
     "filter_zeta": None,
 }
 PLANT_FIELDS = ("m", "Ix", "Iy", "Iz", "kx", "ky", "kz", "g")
-_PAIR = {f for f in RANGE_FIELDS if isinstance(getattr(jq.DisturbanceFamily(), f), tuple)}
+_PAIR = {f for f in RANGE_FIELDS if isinstance(getattr(DisturbanceFamily(), f), tuple)}
 
 
 class Target(NamedTuple):
@@ -65,7 +65,7 @@ class Space(NamedTuple):
 
 
 def _bad(where: str, msg: str):
-    return jq.ConfigError(f"config field '{where}': {msg}")
+    return ConfigError(f"config field '{where}': {msg}")
 
 
 def target(name: str, controllers, where: str) -> Target:
@@ -77,7 +77,7 @@ def target(name: str, controllers, where: str) -> Target:
             fields = _gains_fields(c)
             if field not in fields:
                 raise _bad(where, f"{name!r}: {field!r} is not a {c} gain {fields}")
-        return Target(kind, field, _axis(sub, jq.AXES, name, where))
+        return Target(kind, field, _axis(sub, AXES, name, where))
     if kind == "design":
         if field not in DESIGN_FIELDS:
             raise _bad(where, f"{name!r}: not a design field {tuple(DESIGN_FIELDS)}")
@@ -161,7 +161,7 @@ def points(cfg) -> Space:
     return Space(names, values, "grid", tuple(len(a) for a in axes))
 
 
-def check_family_points(family: jq.DisturbanceFamily, ranges: dict, plant: dict, where: str):
+def check_family_points(family: DisturbanceFamily, ranges: dict, plant: dict, where: str):
     """Every point's family must be valid (pairs ordered, >= 0) and keep m(t), I(t) > 0;
     ``ranges`` {field: (P, ...)} and ``plant`` {field: (P,)} per point."""
     n = len(next(iter(plant.values())))

@@ -15,8 +15,10 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-import jaxquad as jq
-from jaxquad.config.schema import format_error, read_toml
+from jaxquad.config.schema import ConfigError, format_error, load_config, read_toml
+from jaxquad.control.params import AXES
+from jaxquad.plant.family import DisturbanceFamily, check_family
+from jaxquad.plant.scenario import paper_scenario
 
 __all__ = [
     "DEFAULT_VARIABLES",
@@ -159,8 +161,8 @@ class TuneConfig(_M):
                 if not axes:
                     raise _Field(f"variables.{name}", "empty axis list")
                 for a in axes:
-                    if a not in jq.AXES:
-                        raise _Field(f"variables.{name}", f"axis {a!r} not in {jq.AXES}")
+                    if a not in AXES:
+                        raise _Field(f"variables.{name}", f"axis {a!r} not in {AXES}")
                 if len(set(axes)) != len(axes):
                     raise _Field(f"variables.{name}", "repeated axis")
         if not 0 < self.box[0] < 1 < self.box[1]:
@@ -198,7 +200,7 @@ class TuneConfig(_M):
         }
         for name, s in scales.items():
             try:
-                jq.family.check_family(scaled_family(fam, s), jq.paper_scenario())
+                check_family(scaled_family(fam, s), paper_scenario())
             except ValueError as err:
                 msg = f"x {s:g} makes {str(err).split('.', 1)[1]} (mass or inertia <= 0)"
                 raise _Field(name, msg) from None
@@ -221,15 +223,15 @@ class TuneConfig(_M):
             if a1 + k1 > a2:
                 raise _Field(n2, f"seed range overlaps {n1.split('.')[0]}'s [{a1}, {a1 + k1})")
 
-    def disturbance_family(self) -> jq.DisturbanceFamily:
-        return jq.DisturbanceFamily.from_mapping(self.family)
+    def disturbance_family(self) -> DisturbanceFamily:
+        return DisturbanceFamily.from_mapping(self.family)
 
     @property
     def constrained_inputs(self) -> tuple[int, ...]:
         return tuple(INPUTS.index(u) for u in self.objective.constrained)
 
 
-def scaled_family(family: jq.DisturbanceFamily, scale: float) -> jq.DisturbanceFamily:
+def scaled_family(family: DisturbanceFamily, scale: float) -> DisturbanceFamily:
     """``family`` with the amplitude ranges :data:`STRESS_SCALED` times ``scale``."""
     if scale == 1.0:
         return family
@@ -267,7 +269,7 @@ def parse_tune_config(data: dict) -> TuneConfig:
     try:
         return TuneConfig.model_validate(data)
     except ValidationError as err:
-        raise jq.ConfigError(format_error(err)) from None
+        raise ConfigError(format_error(err)) from None
 
 
 def load_tune_config(path: str | Path | None, overrides: dict | None = None) -> TuneConfig:
@@ -280,6 +282,6 @@ def load_tune_config(path: str | Path | None, overrides: dict | None = None) -> 
         base = Path(cfg.base_config)
         if path is not None and not base.is_absolute():
             base = Path(path).parent / base
-        jq.load_config(base)  # validate now (ConfigError names its field)
+        load_config(base)  # validate now (ConfigError names its field)
         cfg.base_config = str(base)
     return cfg

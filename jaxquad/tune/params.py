@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import jaxquad as jq
+from jaxquad.control.params import AXES
 
 __all__ = ["GainSpace", "gain_space"]
 
@@ -27,7 +27,7 @@ class GainSpace(NamedTuple):
     @property
     def names(self) -> tuple[str, ...]:
         """Column names ``field_axis``, e.g. ``lam_z``."""
-        return tuple(f"{f}_{jq.AXES[i]}" for f, i in self.entries)
+        return tuple(f"{f}_{AXES[i]}" for f, i in self.entries)
 
     @property
     def size(self) -> int:
@@ -58,7 +58,7 @@ def gain_space(cfg, base) -> GainSpace:
     each entry within ``box`` x its base value and the field's absolute ``bounds``."""
     entries, lo, hi = [], [], []
     for f, axes in cfg.variables.items():
-        idx = range(6) if axes == "all" else [jq.AXES.index(a) for a in axes]
+        idx = range(6) if axes == "all" else [AXES.index(a) for a in axes]
         b = cfg.bounds.get(f, (0.0, np.inf))
         cap = 1.0 if (cfg.controller == "ptcm" and f == "N") else np.inf
         for i in idx:

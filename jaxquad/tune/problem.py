@@ -22,9 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import jaxquad as jq
+from jaxquad.api import make
 from jaxquad.jobs.chunks import map_chunks
+from jaxquad.plant.family import DisturbanceFamily
 from jaxquad.sim import evaluate_pairs
+from jaxquad.sim.closed_loop import SimConfig
 from jaxquad.tune.config import STRESS_SCALED, TuneConfig
 from jaxquad.tune.objective import lagrangian
 from jaxquad.tune.params import GainSpace, gain_space
@@ -56,7 +58,7 @@ class Problem(NamedTuple):
     params: object  # base gains + design
     scenario: object
     space: GainSpace
-    family: jq.DisturbanceFamily
+    family: DisturbanceFamily
     dtype: object
     workers: int  # threads calling the forward program (cores on CPU, 1 elsewhere)
 
@@ -64,13 +66,13 @@ class Problem(NamedTuple):
     def theta0(self) -> np.ndarray:
         return self.space.to_log(self.params.gains)
 
-    def sim(self, section: str, remat: bool = False) -> jq.SimConfig:
+    def sim(self, section: str, remat: bool = False) -> SimConfig:
         s = getattr(self.cfg, section)
         dt = self.cfg.train.dt
         n = int(round(s.duration / dt))
         block = self.cfg.gradient.remat_block
         block = max(1, int(math.sqrt(n))) if block is None else block
-        return jq.SimConfig(
+        return SimConfig(
             dt=dt,
             duration=s.duration,
             windows=(tuple(s.window),),
@@ -221,7 +223,7 @@ def make_problem(cfg: TuneConfig) -> Problem:
     ``jax_enable_x64`` switched on by the caller (the CLI does)."""
     if cfg.dtype == "float64" and not jax.config.jax_enable_x64:
         raise ValueError("dtype = 'float64' needs jax_enable_x64 (jaxquad.enable_x64_if_needed)")
-    ctrl, params, scenario = jq.make(cfg.controller, config=cfg.base_config, dtype=cfg.dtype)
+    ctrl, params, scenario = make(cfg.controller, config=cfg.base_config, dtype=cfg.dtype)
     dtype = jnp.float64 if cfg.dtype == "float64" else jnp.float32
     space = gain_space(cfg, params.gains)
     dev = jax.devices()[0]
