@@ -11,8 +11,12 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from jaxquad.config.schema import Config, ConfigError, parse_config, read_toml
+from jaxquad.plant.family import DisturbanceFamily
+from jaxquad.sim.closed_loop import SimConfig
 
-__all__ = ["Strict", "Seeds", "Sim", "FieldError", "merge", "base_data", "base_config"]
+__all__ = [
+    "Strict", "Seeds", "Sim", "JobSections", "FieldError", "merge", "base_data", "base_config",
+]  # fmt: skip
 
 NonNeg = Annotated[int, Field(ge=0)]
 PosInt = Annotated[int, Field(gt=0)]
@@ -36,6 +40,50 @@ class Sim(Strict):
     windows: list[Annotated[list[float], Field(min_length=2, max_length=2)]] | None = None
     dtype: Literal["float32", "float64"] = "float32"
     max_position_error: Pos = 20.0
+
+
+class JobSections:
+    """What the sweep and report configs (pydantic models with ``controllers``, ``seeds``:
+    a count or :class:`Seeds`, ``sim``: :class:`Sim` and ``family``: overrides of
+    :class:`~jaxquad.plant.family.DisturbanceFamily`) share: the checks, the rollout, the
+    family, the seed list."""
+
+    def check_sections(self) -> None:
+        """Repeated controllers, seeds at or above 2**31, a horizon under one step, bad
+        windows: :class:`FieldError` naming the field. A seed count becomes
+        ``Seeds(start=0, count=n)``."""
+        if len(set(self.controllers)) != len(self.controllers):
+            raise FieldError("controllers", "repeated controller")
+        if isinstance(self.seeds, int):
+            self.seeds = Seeds(start=0, count=self.seeds)
+        if self.seeds.start + self.seeds.count > 2**31:
+            raise FieldError("seeds", "seeds must stay below 2**31")
+        if self.sim.duration < self.sim.dt:
+            raise FieldError("sim.duration", f"must be at least one step (dt = {self.sim.dt:g} s)")
+        try:
+            self.sim_config()
+        except ValueError as err:
+            raise FieldError("sim.windows", str(err)) from None
+
+    def rollout(self, **extra) -> SimConfig:
+        """The ``[sim]`` section as a :class:`~jaxquad.sim.SimConfig` (``extra``: more of
+        its fields)."""
+        s = self.sim
+        w = None if s.windows is None else tuple(map(tuple, s.windows))
+        return SimConfig(
+            dt=s.dt, duration=s.duration, windows=w, max_position_error=s.max_position_error,
+            **extra,
+        )  # fmt: skip
+
+    def sim_config(self) -> SimConfig:
+        return self.rollout()
+
+    def disturbance_family(self) -> DisturbanceFamily:
+        return DisturbanceFamily.from_mapping(self.family)
+
+    @property
+    def seed_list(self) -> list[int]:
+        return list(range(self.seeds.start, self.seeds.start + self.seeds.count))
 
 
 class FieldError(ValueError):

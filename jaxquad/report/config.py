@@ -24,11 +24,11 @@ from pydantic import Field, ValidationError
 
 from jaxquad.config import parse_config, read_toml
 from jaxquad.config.schema import Config, ConfigError, format_error
-from jaxquad.config.sections import Seeds, base_config, merge
+from jaxquad.config.sections import FieldError, JobSections, Seeds, base_config, merge
 from jaxquad.config.sections import Sim as _SweepSim
 from jaxquad.config.sections import Strict as _M
 from jaxquad.jobs.record import to_toml
-from jaxquad.plant.family import DisturbanceFamily, check_family
+from jaxquad.plant.family import check_family
 from jaxquad.sim.closed_loop import SimConfig
 
 __all__ = ["ReportConfig", "load_report_config", "resolved_text", "SIMULATE_SECTIONS"]
@@ -54,7 +54,7 @@ class Presentation(_M):
     rng_seed: Annotated[int, Field(ge=0)] = 0
 
 
-class ReportConfig(_M):
+class ReportConfig(JobSections, _M):
     controllers: Annotated[list[Literal["ptcm", "cmtc"]], Field(min_length=1)] = [
         "ptcm",
         "cmtc",
@@ -73,25 +73,10 @@ class ReportConfig(_M):
     def sim_config(self) -> SimConfig:
         """The Monte Carlo rollout: default windows [0, T] and [10, T] (T > 10), the error
         traces decimated to ``report.envelope_hz``."""
-        s = self.sim
-        w = None if s.windows is None else tuple(map(tuple, s.windows))
-        return SimConfig(
-            dt=s.dt,
-            duration=s.duration,
-            windows=w,
-            decimate=self.decimation(self.report.envelope_hz),
-            max_position_error=s.max_position_error,
-        )
+        return self.rollout(decimate=self.decimation(self.report.envelope_hz))
 
     def decimation(self, hz: float) -> int:
         return max(1, round(1.0 / (hz * self.sim.dt)))
-
-    def disturbance_family(self) -> DisturbanceFamily:
-        return DisturbanceFamily.from_mapping(self.family)
-
-    @property
-    def seed_list(self) -> list[int]:
-        return list(range(self.seeds.start, self.seeds.start + self.seeds.count))
 
 
 def _fail(field: str, msg: str):
@@ -103,18 +88,11 @@ def _validate(data: dict, root: Path | None) -> tuple[ReportConfig, Config]:
         cfg = ReportConfig.model_validate(data)
     except ValidationError as err:
         raise ConfigError(format_error(err)) from None
-    if isinstance(cfg.seeds, int):
-        cfg.seeds = Seeds(start=0, count=cfg.seeds)
-    if cfg.seeds.start + cfg.seeds.count > 2**31:
-        _fail("seeds", "seeds must stay below 2**31")
-    if len(set(cfg.controllers)) != len(cfg.controllers):
-        _fail("controllers", "repeated controller")
-    if cfg.sim.duration < cfg.sim.dt:
-        _fail("sim.duration", f"must be at least one step (dt = {cfg.sim.dt:g} s)")
     try:
-        sim = cfg.sim_config()
-    except ValueError as err:
-        _fail("sim.windows", str(err))
+        cfg.check_sections()
+    except FieldError as err:
+        raise ConfigError(str(err)) from None
+    sim = cfg.sim_config()
     n = round(sim.duration / sim.dt)
     for key in ("envelope_hz", "worst_hz"):
         k = cfg.decimation(getattr(cfg.report, key))

@@ -18,9 +18,7 @@ from pydantic import Field, ValidationError, model_validator
 
 from jaxquad.config.schema import Config, ConfigError, format_error, read_toml
 from jaxquad.config.sections import FieldError as _Field
-from jaxquad.config.sections import Seeds, Sim, Strict, base_config, base_data
-from jaxquad.plant.family import DisturbanceFamily
-from jaxquad.sim.closed_loop import SimConfig
+from jaxquad.config.sections import JobSections, Seeds, Sim, Strict, base_config, base_data
 
 __all__ = [
     "SweepConfig",
@@ -69,7 +67,7 @@ class Parameter(Strict):
     log: bool = False
 
 
-class SweepConfig(Strict):
+class SweepConfig(JobSections, Strict):
     controllers: Annotated[list[Literal["ptcm", "cmtc"]], Field(min_length=1)] = ["ptcm"]
     base_config: str | None = None  # a simulate config (plant, design, gains)
     gains: str | None = None  # a tuner gains.toml ([ptcm] / [cmtc] fragment)
@@ -84,18 +82,7 @@ class SweepConfig(Strict):
 
     @model_validator(mode="after")
     def _check(self):
-        if len(set(self.controllers)) != len(self.controllers):
-            raise _Field("controllers", "repeated controller")
-        if isinstance(self.seeds, int):
-            self.seeds = Seeds(start=0, count=self.seeds)
-        if self.seeds.start + self.seeds.count > 2**31:
-            raise _Field("seeds", "seeds must stay below 2**31")
-        if self.sim.duration < self.sim.dt:
-            raise _Field("sim.duration", f"must be at least one step (dt = {self.sim.dt:g} s)")
-        try:
-            self.sim_config()
-        except ValueError as err:
-            raise _Field("sim.windows", str(err)) from None
+        self.check_sections()
         if not -len(self.sim_config().windows) <= self.plot.window < len(self.sim_config().windows):
             raise _Field("plot.window", "not an index into the windows")
         try:
@@ -110,20 +97,6 @@ class SweepConfig(Strict):
         if self.sample is not None and not self.parameters:
             raise _Field("sample", "needs at least one parameter to sample")
         return self
-
-    def sim_config(self) -> SimConfig:
-        w = None if self.sim.windows is None else tuple(map(tuple, self.sim.windows))
-        s = self.sim
-        return SimConfig(
-            dt=s.dt, duration=s.duration, windows=w, max_position_error=s.max_position_error
-        )
-
-    def disturbance_family(self) -> DisturbanceFamily:
-        return DisturbanceFamily.from_mapping(self.family)
-
-    @property
-    def seed_list(self) -> list[int]:
-        return list(range(self.seeds.start, self.seeds.start + self.seeds.count))
 
 
 def _check_parameter(where: str, p: Parameter, sampled: bool) -> None:

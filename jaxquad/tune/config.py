@@ -13,9 +13,11 @@ import re
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from jaxquad.config.schema import ConfigError, format_error, load_config, read_toml
+from jaxquad.config.sections import FieldError as _Field
+from jaxquad.config.sections import Strict as _M
 from jaxquad.control.params import AXES
 from jaxquad.plant.family import DisturbanceFamily, check_family
 from jaxquad.plant.scenario import paper_scenario
@@ -49,10 +51,6 @@ DEFAULT_VARIABLES = {
 #: the amplitude ranges a stress scale multiplies (training, validation and test draws)
 STRESS_SCALED = ("gust_amp", "d14_amp", "dm_amp", "dIxy_amp", "dIz_amp")
 INPUTS = ("u1", "u2", "u3", "u4")
-
-
-class _M(BaseModel):
-    model_config = ConfigDict(extra="forbid")
 
 
 class Objective(_M):
@@ -258,11 +256,6 @@ def parse_budget(text: str) -> tuple[str, float]:
             raise ValueError(f"{text!r}: generations must be a whole number")
         return "generations", int(x)
     return "seconds", x * {"s": 1, "m": 60, "h": 3600}[unit]
-
-
-class _Field(ValueError):
-    def __init__(self, field, msg):
-        super().__init__(f"config field '{field}': {msg}")
 
 
 def parse_tune_config(data: dict) -> TuneConfig:
