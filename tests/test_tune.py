@@ -578,3 +578,24 @@ def test_closed_loop_lagrangian_gradient_matches_central_differences(f64_problem
     gg[0] = 0.0
     np.testing.assert_allclose(g, gg, rtol=1e-9, atol=1e-12)
     assert np.isfinite(loss) and abs(loss - np.log(e.mean())) < 10.0
+
+
+def test_tuning_programs_are_a_bounded_lru(monkeypatch):
+    """Jitted tuning programs are kept by value (a second request is the same object) in a
+    bounded LRU, whose evictions drop their background compiles too."""
+    from jaxquad.tune import problem as pr
+
+    p = pr.make_problem(parse_tune_config(tomllib.loads(SMOKE.read_text())))
+    monkeypatch.setattr(pr, "PROGRAMS_MAX", 3)
+    monkeypatch.setattr(pr, "_PROGRAMS", type(pr._PROGRAMS)())
+    monkeypatch.setattr(pr, "_COMPILING", {})
+    s = p.sim("train")
+    fns = [pr._forward_program(p.controller, p.family.structure, s._replace(dt=dt), p.space)
+           for dt in (1e-3, 2e-3, 4e-3)]  # fmt: skip
+    pr._COMPILING[id(fns[0])] = "pending"
+    assert pr._forward_program(p.controller, p.family.structure, s, p.space) is fns[0]
+    pr._forward_program(p.controller, p.family.structure, s._replace(dt=5e-3), p.space)
+    assert len(pr._PROGRAMS) == 3 and id(fns[0]) in pr._COMPILING  # fns[1] went, not fns[0]
+    pr._forward_program(p.controller, p.family.structure, s._replace(dt=6e-3), p.space)
+    pr._forward_program(p.controller, p.family.structure, s._replace(dt=7e-3), p.space)
+    assert len(pr._PROGRAMS) == 3 and id(fns[0]) not in pr._COMPILING

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
@@ -169,7 +170,22 @@ class Problem(NamedTuple):
 
 _POOL = ThreadPoolExecutor(1, thread_name_prefix="jaxquad-compile")
 _COMPILING: dict = {}  # id(jitted program) -> Future of its compiled executable
-_PROGRAMS: dict = {}
+#: most jitted tuning programs kept (a run uses 2-4; least recently used evicted first)
+PROGRAMS_MAX = 8
+_PROGRAMS: OrderedDict = OrderedDict()
+
+
+def _cached(key, make):
+    """The jitted program of ``key`` (``make()`` on a miss), in a bounded LRU; an evicted
+    program's background compile is forgotten with it (so no id is ever reused)."""
+    if key in _PROGRAMS:
+        _PROGRAMS.move_to_end(key)
+        return _PROGRAMS[key]
+    fn = _PROGRAMS[key] = make()
+    while len(_PROGRAMS) > PROGRAMS_MAX:
+        _, old = _PROGRAMS.popitem(last=False)
+        _COMPILING.pop(id(old), None)
+    return fn
 
 
 def _space_key(space: GainSpace):
@@ -178,8 +194,8 @@ def _space_key(space: GainSpace):
 
 def _forward_program(controller, structure, sim, space):
     key = ("forward", controller, structure, sim, _space_key(space))
-    if key not in _PROGRAMS:
 
+    def make():
         @jax.jit
         def fn(params, scenario, ranges, thetas, seeds, scales, is_base):
             gains = _gains(space, params.gains, thetas, is_base)
@@ -188,14 +204,15 @@ def _forward_program(controller, structure, sim, space):
                 controller, params, scenario, seeds, gains, ranges=r, family=structure, cfg=sim
             )
 
-        _PROGRAMS[key] = fn
-    return _PROGRAMS[key]
+        return fn
+
+    return _cached(key, make)
 
 
 def _grad_program(controller, structure, sim, space, obj):
     key = ("grad", controller, structure, sim, _space_key(space), obj.model_dump_json())
-    if key not in _PROGRAMS:
 
+    def make():
         def loss(theta, params, scenario, ranges, seeds, scales, base, nominal, lam, mu):
             S = seeds.shape[0]
             th = jnp.broadcast_to(theta, (S, theta.shape[0]))
@@ -214,8 +231,9 @@ def _grad_program(controller, structure, sim, space, obj):
             )
             return val, g, grad
 
-        _PROGRAMS[key] = fn
-    return _PROGRAMS[key]
+        return fn
+
+    return _cached(key, make)
 
 
 def make_problem(cfg: TuneConfig) -> Problem:
