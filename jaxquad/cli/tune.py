@@ -36,19 +36,6 @@ def add_parser(subparsers):
     return t
 
 
-def job_text(cfg) -> str:
-    """The tuning's resolved configuration as it is kept in ``DIR/config.toml`` (every
-    default filled in; ``budget`` left out: a resumed run may be given another)."""
-    from jaxquad.jobs.record import to_toml
-
-    def drop_none(x):
-        if isinstance(x, dict):
-            return {k: drop_none(v) for k, v in x.items() if v is not None}
-        return [drop_none(v) for v in x] if isinstance(x, list) else x
-
-    return to_toml(drop_none(cfg.model_dump(mode="json", exclude={"budget"})))
-
-
 def _check_out(out: Path, text: str, resume: bool) -> None:
     from jaxquad.config import ConfigError
     from jaxquad.jobs.outdir import check_job
@@ -64,12 +51,12 @@ def run(args) -> int:
 
     started = time.perf_counter()  # the wall-clock budget counts from here
 
-    from jaxquad.tune.config import load_tune_config
+    from jaxquad.tune.config import load_tune_config, resolved_text
 
     over = {"controller": args.controller, "method": args.method, "budget": args.budget}
     cfg = load_tune_config(args.config, over)
     out = Path(args.out)
-    text = job_text(cfg)
+    text = resolved_text(cfg)
     _check_out(out, text, args.resume)
     env.enable_x64(cfg.dtype)
 

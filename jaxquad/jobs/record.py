@@ -14,7 +14,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["to_toml", "fingerprint", "environment"]
+__all__ = ["to_toml", "drop_none", "fingerprint", "environment"]
+
+
+def drop_none(x):
+    """``x`` without the ``None`` entries of its dicts (TOML has no null), through lists."""
+    if isinstance(x, dict):
+        return {k: drop_none(v) for k, v in x.items() if v is not None}
+    if isinstance(x, list):
+        return [drop_none(v) for v in x]
+    return x
 
 
 def _val(v) -> str:

@@ -14,18 +14,10 @@ from jaxquad.batch.results import STATS, columns
 from jaxquad.batch.table import Table
 from jaxquad.jobs.chunks import chunk_path, read_chunk
 from jaxquad.jobs.files import write_json
-from jaxquad.jobs.record import environment
+from jaxquad.jobs.record import drop_none, environment
 from jaxquad.stats import wilson
 
 __all__ = ["resolved", "results_table", "summary_table", "manifest", "finish"]
-
-
-def _drop_none(x):
-    if isinstance(x, dict):
-        return {k: _drop_none(v) for k, v in x.items() if v is not None}
-    if isinstance(x, list):
-        return [_drop_none(v) for v in x]
-    return x
 
 
 def resolved(cfg, base_cfg, chunk: int) -> dict:
@@ -43,7 +35,7 @@ def resolved(cfg, base_cfg, chunk: int) -> dict:
     base = parse_config(base_cfg.model_dump()).model_dump()  # validated: defaults as floats
     base.pop("sim")
     d["base"] = base
-    return _drop_none(d)
+    return drop_none(d)
 
 
 def results_table(cfg, space, plan, out: Path, chunk_ids=None) -> Table:

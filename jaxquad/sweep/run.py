@@ -114,8 +114,8 @@ def run_chunks(cfg, base_cfg, space, out: Path, ids, fingerprint: str, progress=
 
     exes, compile_s = {}, 0.0
     for c in todo:  # compile every controller's program before the clock and the bar start
-        name, _, args, b = inputs(c)
-        if name not in exes:
+        if p.chunk_points(c)[0] not in exes:
+            name, _, args, b = inputs(c)
             exes[name], t = _program(b, sim, args, devs)
             compile_s += t
 

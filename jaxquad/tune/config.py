@@ -19,6 +19,7 @@ from jaxquad.config.schema import ConfigError, format_error, load_config, read_t
 from jaxquad.config.sections import FieldError as _Field
 from jaxquad.config.sections import Strict as _M
 from jaxquad.control.params import AXES
+from jaxquad.jobs.record import drop_none, to_toml
 from jaxquad.plant.family import DisturbanceFamily, check_family
 from jaxquad.plant.scenario import paper_scenario
 
@@ -30,6 +31,7 @@ __all__ = [
     "load_tune_config",
     "parse_budget",
     "parse_tune_config",
+    "resolved_text",
 ]
 
 NonNeg = Annotated[int, Field(ge=0)]
@@ -263,6 +265,12 @@ def parse_tune_config(data: dict) -> TuneConfig:
         return TuneConfig.model_validate(data)
     except ValidationError as err:
         raise ConfigError(format_error(err)) from None
+
+
+def resolved_text(cfg: TuneConfig) -> str:
+    """The configuration with every default filled in, as kept in ``DIR/config.toml`` and
+    checked on ``--resume``; ``budget`` left out (a resumed run may be given another)."""
+    return to_toml(drop_none(cfg.model_dump(mode="json", exclude={"budget"})))
 
 
 def load_tune_config(path: str | Path | None, overrides: dict | None = None) -> TuneConfig:
