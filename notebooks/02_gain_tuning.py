@@ -378,7 +378,7 @@ fig.tight_layout()
 # (`gains.toml`, `history.csv`, `validation.csv`, `heldout.json`, figures):
 #
 # ```sh
-# jaxquad tune --controller ptcm --out out/tune_ptcm --budget 10m   # the default problem
+# jaxquad tune --controller ptcm --out out/tune_ptcm               # the default problem, 40g
 # jaxquad tune sweeps/tune_cmtc.toml --out out/tune_cmtc            # CMTC, same problem
 # jaxquad simulate --config out/tune_ptcm/gains.toml --out out/paper_tuned
 # ```

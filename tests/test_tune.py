@@ -239,7 +239,7 @@ def test_example_tune_configs_parse(path):
 
 def test_the_default_problem():
     cfg = parse_tune_config({})
-    assert (cfg.controller, cfg.method, cfg.budget) == ("ptcm", "cmaes", "10m")
+    assert (cfg.controller, cfg.method, cfg.budget) == ("ptcm", "cmaes", "40g")
     assert list(cfg.variables) == ["lam", "gamma_f", "gamma_eta", "gamma_alpha", "gamma_mu"]
     assert parse_tune_config({"controller": "cmtc"}).variables == {
         f: "all" for f in ("lam", "gamma_f", "alpha", "beta")
@@ -379,6 +379,28 @@ def test_cmaes_finds_the_constrained_optimum_of_a_quadratic():
     copy = pickle.loads(pickle.dumps(state))
     a1, a2 = s.ask(state, 0.0), s.ask(copy, 0.0)
     np.testing.assert_array_equal(a1.thetas, a2.thetas)
+
+
+def test_separable_cmaes_learns_the_scales_of_an_ill_conditioned_problem_faster():
+    """Why ``cmaes.diagonal`` is the default: in 30-D, within the ~40-100 generations a
+    tuning budget holds, full CMA-ES barely adapts its covariance (c_mu ~ 0.006) while the
+    separable variant learns per-coordinate scales ~10x faster. On a separable quadratic
+    with curvatures 1..1000, after 60 generations of 16 the diagonal run's mean is ~7x
+    closer in f (measured: 21.7 against 151.6); pycma's default is the full one."""
+    n, w = 30, 10.0 ** np.linspace(0, 3, 30)
+    f = {}
+    for diagonal in (False, True):
+        s = strategies.CMAES(np.ones(n), np.full(n, -9.0), np.full(n, 9.0), 16, 0.5, 0, diagonal)
+        state = s.init()
+        for _ in range(60):
+            ask = s.ask(state, 0.0)
+            ff = np.log(np.sum(w * ask.thetas**2, 1))
+            z = np.zeros((16, 4))
+            told = strategies.Told(objective.Assessment(ff, z, z, np.zeros(16), np.zeros(16), ff))
+            state = s.tell(state, ask, told)
+        f[diagonal] = np.sum(w * s.favourite(state) ** 2)
+    assert f[True] < f[False] / 4, f
+    assert type(state["es"].sm).__name__ != "GaussFullSampler"  # pycma took the option
 
 
 def test_gradient_strategy_dual_ascent_reaches_the_kkt_point():

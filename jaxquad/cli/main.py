@@ -22,7 +22,7 @@ examples:
   jaxquad simulate --out out/demo                    the paper's scenario, both controllers
   jaxquad report --controller ptcm --seeds 1024 --out out/report   Monte Carlo report
   jaxquad sweep sweeps/sweep_lambda_grid.toml --out out/sweep       parameter sweep
-  jaxquad tune --controller ptcm --out out/tune      tune the gains (10 min by default)
+  jaxquad tune --controller ptcm --out out/tune      tune the gains (40 generations by default)
   jaxquad bench                                      closed-loop throughput
 
 `jaxquad COMMAND --help` lists a command's options; README.md and docs/ explain them.

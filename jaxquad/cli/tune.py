@@ -2,7 +2,7 @@
 [--resume]``: parse, validate, tune, evaluate, write.
 
 With no config the default problem is tuned (docs/tuning.md): the controller's slopes and
-learning rates on all axes, CMA-ES, 10 minutes. Outputs (atomic): ``gains.toml`` (a
+learning rates on all axes, separable CMA-ES, 40 generations. Outputs (atomic): ``gains.toml`` (a
 ``[ptcm]``/``[cmtc]`` fragment for ``jaxquad simulate --config``), ``history.csv``,
 ``validation.csv``, ``timings.csv``, ``progress.png``, ``heldout.json``,
 ``heldout_seeds.csv``, ``heldout.png``, ``checkpoint.pkl``. An existing non-empty DIR is an
@@ -29,7 +29,7 @@ def add_parser(subparsers):
 
     t.add_argument("--controller", choices=registry.CONTROLLERS, help="overrides the config's")
     t.add_argument("--method", choices=["cmaes", "gradient", "random", "hybrid"])
-    t.add_argument("--budget", help="wall clock (90s, 10m, 1h) or generations (40g)")
+    t.add_argument("--budget", help="generations (default 40g: same result on any machine) or 10m")
     t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pkl")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=run)

@@ -1,9 +1,10 @@
 """TOML schema of ``jaxquad tune`` (pydantic, ``extra="forbid"``: unknown keys are errors).
 
 Every section is optional: ``TuneConfig()`` is the default problem (PTCM; lam, gamma_f,
-gamma_eta, gamma_alpha, gamma_mu on all axes; CMA-ES; 10 minutes). :func:`load_tune_config`
-raises :class:`jaxquad.ConfigError` with one line naming the field (``config field
-'train.seeds': ...``); the CLI turns it into exit status 2. Reference: docs/tuning.md.
+gamma_eta, gamma_alpha, gamma_mu on all axes; separable CMA-ES; 40 generations).
+:func:`load_tune_config` raises :class:`jaxquad.ConfigError` with one line naming the field
+(``config field 'train.seeds': ...``); the CLI turns it into exit status 2. Reference:
+docs/tuning.md.
 """
 
 from __future__ import annotations
@@ -107,6 +108,7 @@ class Heldout(_M):
 class CMAES(_M):
     popsize: Annotated[int, Field(ge=4)] = 16
     sigma: Pos = 0.5  # initial step size, log-gain units
+    diagonal: bool = True  # separable CMA-ES: diagonal covariance, ~10x faster variance learning
 
 
 class Random(_M):
@@ -130,7 +132,7 @@ class Hybrid(_M):
 class TuneConfig(_M):
     controller: Literal["ptcm", "cmtc"] = "ptcm"
     method: Literal["cmaes", "gradient", "random", "hybrid"] = "cmaes"
-    budget: str = "10m"  # wall clock ("90s", "10m", "1h") or generations ("40g")
+    budget: str = "40g"  # generations ("40g": the same picks on any machine) or wall clock ("10m")
     dtype: Literal["float32", "float64"] = "float32"
     seed: NonNeg = 0  # rng of the strategy
     base_config: str | None = None  # simulate config (plant, design, the base gains)

@@ -14,8 +14,10 @@ __all__ = ["Ask", "CMAES", "Gradient", "Hybrid", "RandomSearch", "Strategy", "To
 def make(cfg, theta0, lo, hi) -> Strategy:
     """The strategy of ``cfg.method`` around the base log-gains ``theta0`` in the box
     ``[lo, hi]`` (log space)."""
+    c = cfg.cmaes
+    cma = CMAES(theta0, lo, hi, c.popsize, c.sigma, cfg.seed, c.diagonal)
     if cfg.method == "cmaes":
-        return CMAES(theta0, lo, hi, cfg.cmaes.popsize, cfg.cmaes.sigma, cfg.seed)
+        return cma
     if cfg.method == "random":
         return RandomSearch(theta0, lo, hi, cfg.random.popsize, cfg.random.box, cfg.seed)
     g = cfg.gradient
@@ -24,5 +26,4 @@ def make(cfg, theta0, lo, hi) -> Strategy:
     )
     if cfg.method == "gradient":
         return grad
-    cma = CMAES(theta0, lo, hi, cfg.cmaes.popsize, cfg.cmaes.sigma, cfg.seed)
     return Hybrid(cma, grad, cfg.hybrid.switch)

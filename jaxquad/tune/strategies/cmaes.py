@@ -28,9 +28,9 @@ class _Normal:
 class CMAES:
     name = "cmaes"
 
-    def __init__(self, theta0, lo, hi, popsize: int, sigma: float, seed: int):
+    def __init__(self, theta0, lo, hi, popsize: int, sigma: float, seed: int, diagonal=False):
         self.theta0, self.lo, self.hi = np.asarray(theta0), np.asarray(lo), np.asarray(hi)
-        self.popsize, self.sigma, self.seed = popsize, sigma, seed
+        self.popsize, self.sigma, self.seed, self.diagonal = popsize, sigma, seed, diagonal
 
     def init(self, x0=None):
         import cma
@@ -47,6 +47,7 @@ class CMAES:
             "tolflatfitness": 10**9,
             "tolstagnation": 10**9,
             "tolx": 0,
+            "CMA_diagonal": bool(self.diagonal),
         }
         state = np.random.get_state()
         try:
