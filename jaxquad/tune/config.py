@@ -132,7 +132,7 @@ class Hybrid(_M):
 class TuneConfig(_M):
     controller: Literal["ptcm", "cmtc"] = "ptcm"
     method: Literal["cmaes", "gradient", "random", "hybrid"] = "cmaes"
-    budget: str = "40g"  # generations ("40g": the same picks on any machine) or wall clock ("10m")
+    budget: str = "40g"  # generations ("40g": not tied to CPU speed) or wall clock ("10m")
     dtype: Literal["float32", "float64"] = "float32"
     seed: NonNeg = 0  # rng of the strategy
     base_config: str | None = None  # simulate config (plant, design, the base gains)
