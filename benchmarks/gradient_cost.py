@@ -1,5 +1,5 @@
 """What the tuner's gradient costs: the augmented Lagrangian of one gain set on S draws,
-forward only against ``value_and_grad`` (docs/tuning.md, "The gradient's cost"), compile
+forward only against ``value_and_grad`` (docs/tuning.md, "Measured"), compile
 and run timed separately (``lower(...).compile()``, then the median of ``--repeats`` warm
 calls), with the tuner's checkpointing (every step, and blocks of ``--block`` steps, default
 ~sqrt(steps)); one call on one thread each, as the tuner's gradient step runs.
@@ -30,10 +30,8 @@ def main() -> None:
     if a.dtype == "float64":
         jax.config.update("jax_enable_x64", True)
 
-    from jaxquad.sim import evaluate_pairs
     from jaxquad.tune.config import load_tune_config
-    from jaxquad.tune.objective import lagrangian
-    from jaxquad.tune.problem import _gains, draw_ranges, make_problem
+    from jaxquad.tune.problem import lagrangian_loss, make_problem
 
     window = [a.duration / 2, a.duration]
     cfg = load_tune_config(
@@ -57,15 +55,7 @@ def main() -> None:
         sim = pb.sim("train", remat=scheme != "forward")
         if a.block is not None and scheme != "forward":
             sim = sim._replace(remat_block=a.block)
-
-        def loss(theta, params, scenario, ranges, seeds, scales, base, nominal, lam, mu,
-                 sim=sim):  # fmt: skip
-            th = jnp.broadcast_to(theta, (seeds.shape[0], theta.shape[0]))
-            gains = _gains(pb.space, params.gains, th, jnp.zeros(seeds.shape[0], bool))
-            m = evaluate_pairs(pb.controller, params, scenario, seeds, gains,
-                               ranges=draw_ranges(ranges, scales), family=pb.family.structure,
-                               cfg=sim)  # fmt: skip
-            return lagrangian(m._asdict(), base, nominal, cfg.objective, lam, mu)
+        loss = lagrangian_loss(pb.controller, pb.family.structure, sim, pb.space, cfg.objective)
 
         fn = jax.jit(loss if scheme == "forward" else jax.value_and_grad(loss, has_aux=True))
         t = time.perf_counter()

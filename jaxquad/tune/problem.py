@@ -32,7 +32,7 @@ from jaxquad.tune.config import STRESS_SCALED, TuneConfig
 from jaxquad.tune.objective import lagrangian
 from jaxquad.tune.params import GainSpace, gain_space
 
-__all__ = ["Problem", "make_problem", "draw_ranges"]
+__all__ = ["Problem", "make_problem", "draw_ranges", "lagrangian_loss"]
 
 
 def draw_ranges(ranges, scales):
@@ -209,19 +209,30 @@ def _forward_program(controller, structure, sim, space):
     return _cached(key, make)
 
 
+def lagrangian_loss(controller, structure, sim, space, obj):
+    """``loss(theta, params, scenario, ranges, seeds, scales, base, nominal, lam, mu) ->
+    (value, g)``: :func:`~jaxquad.tune.objective.lagrangian` of the one set ``theta`` (n,)
+    on the draws ``(seeds, scales)`` (S,), pure and differentiable in ``theta`` (what the
+    gradient program differentiates, and ``benchmarks/gradient_cost.py`` times)."""
+
+    def loss(theta, params, scenario, ranges, seeds, scales, base, nominal, lam, mu):
+        S = seeds.shape[0]
+        th = jnp.broadcast_to(theta, (S, theta.shape[0]))
+        gains = _gains(space, params.gains, th, jnp.zeros(S, bool))
+        r = draw_ranges(ranges, scales)
+        m = evaluate_pairs(
+            controller, params, scenario, seeds, gains, ranges=r, family=structure, cfg=sim
+        )
+        return lagrangian(m._asdict(), base, nominal, obj, lam, mu)
+
+    return loss
+
+
 def _grad_program(controller, structure, sim, space, obj):
     key = ("grad", controller, structure, sim, _space_key(space), obj.model_dump_json())
 
     def make():
-        def loss(theta, params, scenario, ranges, seeds, scales, base, nominal, lam, mu):
-            S = seeds.shape[0]
-            th = jnp.broadcast_to(theta, (S, theta.shape[0]))
-            gains = _gains(space, params.gains, th, jnp.zeros(S, bool))
-            r = draw_ranges(ranges, scales)
-            m = evaluate_pairs(
-                controller, params, scenario, seeds, gains, ranges=r, family=structure, cfg=sim
-            )
-            return lagrangian(m._asdict(), base, nominal, obj, lam, mu)
+        loss = lagrangian_loss(controller, structure, sim, space, obj)
 
         @jax.jit
         def fn(params, scenario, ranges, theta, seeds, scales, base, nominal, lam, mu):
