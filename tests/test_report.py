@@ -3,8 +3,9 @@ configs) and, on a tiny report (8 seeds x 1 s, one compiled program per controll
 parses, embeds its PNGs and shows the numbers of ``report.json``; a seed's numbers do not
 depend on the chunk size; ``kill -9`` + ``--resume`` gives the same report bit for bit.
 
-Runs are subprocesses on one XLA device sharing the suite's persistent JAX compilation cache
-(``JAXQUAD_TEST_JAX_CACHE``, conftest.py): only the first run of this file compiles.
+Runs are subprocesses as users run them (:func:`helpers.cli_env`: optimised, one host device
+per core) sharing the suite's persistent JAX compilation cache (``JAXQUAD_TEST_JAX_CACHE``,
+conftest.py): only the first run of this file compiles.
 """
 
 import base64
@@ -19,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import cli_env
 
 from jaxquad.cli import main
 from jaxquad.report import html
@@ -41,19 +43,11 @@ bootstrap = 200
 """
 
 
-def _env(**extra):
-    env = dict(os.environ, **extra)  # with the suite's compilation cache (conftest.py)
-    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"  # the cache needs one device
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    env.pop("JAX_ENABLE_X64", None)
-    return env
-
-
 def _report(*args, env=None, **kw):
     cmd = [sys.executable, "-m", "jaxquad.cli", "report", *map(str, args), "--quiet"]
     kw.setdefault("stdout", subprocess.PIPE)
     kw.setdefault("stderr", subprocess.PIPE)
-    return subprocess.Popen(cmd, env=env or _env(), cwd=ROOT, text=True, **kw)
+    return subprocess.Popen(cmd, env=env or cli_env(), cwd=ROOT, text=True, **kw)
 
 
 def _ok(p, timeout=400):
@@ -265,14 +259,6 @@ def ptcm8(tmp_path_factory):
     return root / "out"
 
 
-def _comparable(path: Path) -> dict:
-    """_stable without what names the chunk size."""
-    d = _stable(path)
-    d["seeds"].pop("chunk")
-    d["reproduce"].pop("config_toml")
-    return d
-
-
 def test_seed_numbers_do_not_depend_on_the_chunk_size(tiny, ptcm8):
     _, out = tiny
     a, b = _stable(out)["controllers"]["ptcm"], _stable(ptcm8)["controllers"]["ptcm"]
@@ -283,11 +269,13 @@ def test_seed_numbers_do_not_depend_on_the_chunk_size(tiny, ptcm8):
         np.testing.assert_array_equal(np.concatenate([z[k] for z in za]), zb[k], err_msg=k)
 
 
-def test_kill_9_then_resume_is_bit_identical(ptcm8, tmp_path):
-    cfg = tmp_path / "ptcm4.toml"
-    cfg.write_text(PTCM8.replace("chunk = 8", "chunk = 4"))
+def test_kill_9_then_resume_is_bit_identical(tiny, tmp_path):
+    """The tiny report (2 controllers x 2 chunks, 2 worst seeds each re-run) killed after its
+    first chunk: ``--resume`` runs only the missing chunks and the worst-seed re-runs, and
+    writes the uninterrupted run's report and figures bit for bit."""
+    cfg, ref = tiny
     killed = tmp_path / "killed"
-    p = _report("--config", cfg, "--out", killed, env=_env(JAXQUAD_REPORT_CHUNK_PAUSE="5"))
+    p = _report("--config", cfg, "--out", killed, env=cli_env(JAXQUAD_REPORT_CHUNK_PAUSE="5"))
     first = killed / "chunks" / "chunk_00000.npz"
     deadline = time.monotonic() + 300
     while not first.exists() and p.poll() is None and time.monotonic() < deadline:
@@ -295,22 +283,27 @@ def test_kill_9_then_resume_is_bit_identical(ptcm8, tmp_path):
     os.kill(p.pid, signal.SIGKILL)
     p.communicate()
     assert p.returncode == -signal.SIGKILL
-    done = sorted(f.name for f in (killed / "chunks").glob("*.npz"))
-    assert done == ["chunk_00000.npz"] and not (killed / "report.json").exists()
+    done = sorted((killed / "chunks").glob("*.npz"))
+    n = len(list((ref / "chunks").glob("*.npz")))
+    assert n == 4 and 1 <= len(done) < n and not (killed / "report.json").exists()
+    assert not list(killed.glob("worst_*.png"))  # the worst seeds are re-run after the chunks
     assert main(["report", "--config", str(cfg), "--out", str(killed)]) == 2  # busy DIR
-    f0 = killed / "chunks" / done[0]
-    before = (f0.stat().st_mtime_ns, f0.read_bytes())
+    before = {f.name: (f.stat().st_mtime_ns, f.read_bytes()) for f in done}
     _ok(_report("--config", cfg, "--out", killed, "--resume"))
-    # resumed, not restarted: chunk 0 was not written again, only chunk 1 was run
-    assert (f0.stat().st_mtime_ns, f0.read_bytes()) == before
+    # resumed, not restarted: the chunks on disk were not written again, the rest were run
+    assert {f.name: (f.stat().st_mtime_ns, f.read_bytes()) for f in done} == before
     run = json.loads((killed / "report.json").read_text())["run"]
-    assert (run["chunks_skipped"], run["chunks_run"]) == (1, 1)
-    # the same report as an uninterrupted run (one of another chunk size: the same numbers)
-    assert _comparable(killed) == _comparable(ptcm8)
-    pngs = sorted(f.name for f in ptcm8.glob("*.png"))
-    assert pngs == sorted(f.name for f in killed.glob("*.png")) and len(pngs) == 4
+    assert (run["chunks_skipped"], run["chunks_run"]) == (len(done), n - len(done))
+    # the same report as the uninterrupted run, worst-seed re-runs included
+    assert _stable(killed) == _stable(ref)
+    for c in ("ptcm", "cmtc"):
+        assert len(_stable(killed)["controllers"][c]["worst"]) == 2
+    pngs = sorted(f.name for f in ref.glob("*.png"))
+    assert pngs == sorted(f.name for f in killed.glob("*.png")) and len(pngs) == 6
     for name in pngs:
-        assert (killed / name).read_bytes() == (ptcm8 / name).read_bytes(), name
+        assert (killed / name).read_bytes() == (ref / name).read_bytes(), name
+    for f in (ref / "chunks").glob("*.npz"):
+        assert (killed / "chunks" / f.name).read_bytes() == f.read_bytes(), f.name
 
 
 def test_compile_cache_location_follows_the_environment(monkeypatch, tmp_path):
@@ -341,7 +334,7 @@ def test_a_second_run_loads_its_programs_from_the_cli_cache(tmp_path):
     cache = tmp_path / "cache"
     cache.mkdir()
     (cache / "jit_other-0123-cache").write_bytes(b"an entry of another program")
-    env = _env(JAXQUAD_CACHE_DIR=str(cache))
+    env = cli_env(JAXQUAD_CACHE_DIR=str(cache))
     env.pop("JAX_COMPILATION_CACHE_DIR", None)  # the suite's (conftest.py)
     _ok(_report("--config", cfg, "--out", tmp_path / "a", env=env))
     entries = sorted(f.name for f in cache.glob("*-cache"))

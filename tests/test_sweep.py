@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import cli_env
 
 import jaxquad as jq
 from jaxquad.batch.table import read_csv
@@ -36,16 +37,9 @@ SMOKE = ROOT / "sweeps" / "sweep_smoke.toml"
 EXAMPLES = sorted((ROOT / "sweeps").glob("sweep_*.toml"))
 
 
-def _env(**extra):
-    env = dict(os.environ, **extra)  # with the suite's compilation cache (conftest.py)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    env.pop("JAX_ENABLE_X64", None)
-    return env
-
-
 def _sweep(*args, env=None, **kw):
     cmd = [sys.executable, "-m", "jaxquad.cli", "sweep", *map(str, args), "--quiet"]
-    return subprocess.Popen(cmd, env=env or _env(), cwd=ROOT, **kw)
+    return subprocess.Popen(cmd, env=env or cli_env(), cwd=ROOT, **kw)
 
 
 def _ok(p, timeout=300):
@@ -272,7 +266,7 @@ for c in mem.results.columns:
     np.testing.assert_array_equal(mem.results[c], disk.results[c], err_msg=c)
 assert mem.figure.axes and mem.space.shape == (3, 2) and len(mem.summary) == 6
 """
-    p = subprocess.run([sys.executable, "-c", code], env=_env(), cwd=ROOT, capture_output=True)
+    p = subprocess.run([sys.executable, "-c", code], env=cli_env(), cwd=ROOT, capture_output=True)
     assert p.returncode == 0, p.stderr.decode()[-3000:]
     for f in ("results.csv", "summary.csv", "config.toml"):
         assert (out / f).read_bytes() == (reference / f).read_bytes(), f
@@ -292,7 +286,7 @@ def test_nonempty_dir_needs_resume_or_force(reference, tmp_path, capsys):
 
 def test_kill_9_then_resume_is_bit_identical(reference, tmp_path):
     out = tmp_path / "killed"
-    env = _env(JAXQUAD_SWEEP_CHUNK_PAUSE="2")
+    env = cli_env(JAXQUAD_SWEEP_CHUNK_PAUSE="2")
     p = _sweep(SMOKE, "--out", out, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     first = out / "chunks" / "chunk_00000.npz"
     deadline = time.monotonic() + 240
@@ -363,7 +357,7 @@ def _skip_unless_distributed_starts(tmp_path):
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
-            env=_env(),
+            env=cli_env(),
         )
         for i in range(2)
     ]
