@@ -25,28 +25,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import cli_env
 
 import jaxquad as jq
 from jaxquad.cli import main
 from jaxquad.tune import objective, parse_tune_config, strategies
 from jaxquad.tune.heldout import SEED_COLUMNS
-from jaxquad.tune.study import run_study, train_draws, validation_draws
+from jaxquad.tune.study import run_study, train_draws, update_hard, validation_draws
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "sweeps" / "tune_smoke.toml"
 TUNE_EXAMPLES = sorted((ROOT / "sweeps").glob("tune_*.toml"))
 
 
-def _env(**extra):
-    env = dict(os.environ)  # with the suite's compilation cache (conftest.py)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    env.update(extra)
-    return env
-
-
 def _tune(*args, env=None, **kw):
     cmd = [sys.executable, "-m", "jaxquad.cli", "tune", *map(str, args), "--quiet"]
-    return subprocess.Popen(cmd, env=env or _env(), cwd=ROOT, **kw)
+    return subprocess.Popen(cmd, env=env or cli_env(), cwd=ROOT, **kw)
 
 
 def _toml(v):
@@ -123,7 +117,7 @@ def test_resume_after_kill_is_bit_identical(smoke_run, tmp_path):
     checkpoint's generation (the generations before it were not run again)."""
     ref, _ = smoke_run
     out = tmp_path / "killed"
-    p = _tune(SMOKE, "--out", out, env=_env(JAXQUAD_TUNE_PAUSE="0.3"))
+    p = _tune(SMOKE, "--out", out, env=cli_env(JAXQUAD_TUNE_PAUSE="0.3"))
     ckpt = out / "checkpoint.pkl"
     deadline = time.monotonic() + 600
     gen = 0
@@ -259,8 +253,14 @@ def test_splits_are_disjoint_for_every_generation():
     test = cfg.heldout.seed_start + np.arange(cfg.heldout.seeds)
     assert vs.max() < test.min()
     (seeds, scales), (lseeds, lscales) = train_draws(cfg, 3)
-    assert list(seeds[:3]) == [1060, 1061, 1062] and list(scales[:4]) == [1.0, 1.2, 1.0, 1.2]
-    assert list(lseeds) == [1076, 1077, 1078, 1079] and set(lscales) == {1.2}
+    # 16 short, 4 long and 2 replay slots per generation
+    assert list(seeds[:3]) == [1066, 1067, 1068] and list(scales[:4]) == [1.0, 1.2, 1.0, 1.2]
+    assert list(lseeds) == [1082, 1083, 1084, 1085, 1086, 1087] and set(lscales) == {1.2}
+    # the replay slots take the hardest earlier draws, as many as there are
+    _, (lseeds, _) = train_draws(cfg, 3, {1017: 5, 1040: 2, 1003: 1})
+    assert list(lseeds) == [1082, 1083, 1084, 1085, 1017, 1040]
+    _, (lseeds, _) = train_draws(cfg, 3, {1017: 5})
+    assert list(lseeds) == [1082, 1083, 1084, 1085, 1017, 1087]
 
 
 # --- the objective by hand --------------------------------------------------------------
@@ -320,6 +320,29 @@ def test_assess_by_hand():
     np.testing.assert_allclose(a.rms, np.sqrt([1.5, 1.0, 2.0, 4.0]), rtol=1e-14)
     # feasibility first: the feasible set, then the infeasible ones by violation
     assert list(np.argsort(objective.rank_key(a))) == [0, 1, 2, 3]
+
+
+def test_draw_failures_by_hand():
+    obj = parse_tune_config({"objective": {"constrained": ["u2", "u3"]}}).objective
+    # 3 sets x 4 draws; base chattering 1, except draw 3 where the base diverges
+    ch = np.ones((3, 4, 4))
+    ch[0, 0, 1] = 3.01  # u2 above 3 x the base: fails draw 0
+    ch[1, 0, 1] = 2.99  # within: passes
+    ch[1, 1, 3] = 9.0  # u4: not constrained
+    ch[2, 3, 2] = 9.0  # u3 on draw 3, where the base diverged: not counted
+    dv = np.zeros((3, 4))
+    dv[2, 2] = dv[0, 2] = 1  # two sets diverge on draw 2
+    m = _metrics(np.ones((3, 4)), ch, dv)
+    base = {k: v[0] for k, v in _metrics([[1] * 4], np.ones((1, 4, 4)), [[0, 0, 0, 1]]).items()}
+    assert list(objective.draw_failures(m, base, obj)) == [1, 0, 2, 0]
+
+
+def test_hard_draws_stay_in_the_pool_while_a_set_fails_them():
+    pool = update_hard({}, np.array([10, 11, 12, 13]), np.array([0, 2, 5, 2]))
+    assert list(pool.items()) == [(12, 5), (11, 2), (13, 2)]  # hardest first, ties by seed
+    # 12 replayed and passed by every set: it leaves; 11 not run again: kept as it was
+    pool = update_hard(pool, np.array([20, 21, 12, 13]), np.array([0, 1, 0, 4]))
+    assert list(pool.items()) == [(13, 4), (11, 2), (21, 1)]
 
 
 def test_lagrangian_by_hand_and_its_gradient_by_central_differences():
@@ -478,6 +501,49 @@ class _FakeProblem:
         return m, b
 
 
+class _FragileProblem(_FakeProblem):
+    """:class:`_FakeProblem` whose long training draws with a seed divisible by 5 diverge
+    for the sets with theta_1 > -0.2 (the optimum has theta_1 = -0.3); no set chatters more
+    than the base on the others."""
+
+    def __init__(self):
+        super().__init__()
+        self.long = []  # (thetas, seeds) of every long training call
+
+    def forward(self, thetas, seeds, scales, section="train", chunk=None):
+        m, b = super().forward(thetas, seeds, scales, section, chunk)
+        if section == "validation" and seeds.max() < 100_000:  # a generation's long draws
+            self.long.append(seeds.copy())
+            m["diverged"] = (seeds[None] % 5 == 0) & (thetas[:, 1:2] > -0.2)
+            m["chattering"] = np.ones_like(m["chattering"])
+        return m, b
+
+
+def test_hard_draws_are_replayed_until_no_set_fails_them_and_survive_resume(tmp_path):
+    cfg = parse_tune_config(
+        {"budget": "10g", "validation": {"every": 2}, "cmaes": {"popsize": 6}, "seed": 3}
+    )
+    fake = _FragileProblem()
+    res = run_study(cfg, fake)
+    replayed = [{x for x in s[4:] if x < s[0]} for s in fake.long]  # earlier generations'
+    assert sum(map(len, replayed)) >= 3  # hard draws came back
+    assert all(s % 5 == 0 for r in replayed for s in r)  # only hard ones
+    for g, r in enumerate(replayed):  # each from an earlier generation's long draws
+        assert all(any(s in set(x) for x in fake.long[:g]) for s in r)
+    assert [h["replayed"] for h in res.history] == [len(r) for r in replayed]
+    # killed after generation 6 (its checkpoint), resumed: the same generations follow
+    cfg6 = cfg.model_copy(update={"budget": "6g"})
+    run_study(cfg6, _FragileProblem(), out=tmp_path)
+    ck = pickle.loads((tmp_path / "checkpoint.pkl").read_bytes())
+    assert ck["gen"] == 6 and ck["hard"]  # the pool is in the checkpoint
+    again = _FragileProblem()
+    res2 = run_study(cfg, again, out=tmp_path, resume=True)
+    assert res2.resumed_from == 6 and len(again.long) == 4  # generations 6..9 only
+    assert [list(s) for s in again.long] == [list(s) for s in fake.long[6:]]
+    for a, b in zip(res.history, res2.history, strict=True):
+        assert np.array_equal(a["theta"], b["theta"]) and a["replayed"] == b["replayed"]
+
+
 def test_the_pick_is_the_best_set_feasible_on_validation():
     cfg = parse_tune_config(
         {
@@ -496,9 +562,9 @@ def test_the_pick_is_the_best_set_feasible_on_validation():
     best = min(feas, key=lambda i: res.validated[i]["f"])
     assert res.picked == best and np.array_equal(res.theta, res.validated[best]["theta"])
     # validation draws: 16 seeds twice (nominal, x 1.2), 2 sets a call; training: 16 draws
-    # over 20 s and 4 over the validation horizon; the screen: 4 sets x 64 seeds
+    # over 20 s and 4 + 2 (replay) over the validation horizon; the screen: 4 sets x 64 seeds
     assert ("validation", 2, 32) in fake.calls and ("train", 6, 16) in fake.calls
-    assert ("validation", 6, 4) in fake.calls and ("validation", 4, 64) in fake.calls
+    assert ("validation", 6, 6) in fake.calls and ("validation", 4, 64) in fake.calls
 
 
 def test_no_feasible_set_gives_the_base_gains():

@@ -78,6 +78,16 @@ class Train(_M):
     # x the largest of scales: a set's per-seed bursts and divergences grow over 50-80 s
     # under stress, which a 20-s rollout cannot show (docs/tuning.md, "Measured")
     long: NonNeg = 4
+    # more long draws per generation: the training draws that broke the most sets when last
+    # run (a set diverged or chattered above max_seed_ratio x the base), replayed until no
+    # set fails them; fresh seeds while there are fewer. Such draws are rare (~1 in 6 seeds)
+    # and shared by the sets that fail (docs/tuning.md, "Hard draws")
+    replay: NonNeg = 2
+
+    @property
+    def draws(self) -> int:
+        """Seeds a generation consumes: short, long and replay slots."""
+        return self.seeds + self.long + self.replay
 
 
 class Validation(_M):
@@ -211,9 +221,9 @@ class TuneConfig(_M):
     def _check_seed_ranges(self):
         v, h = self.validation, self.heldout
         ranges = {
-            # generation g draws train.seed_start + g * train.seeds + arange(seeds); the
+            # generation g draws train.seed_start + g * train.draws + arange(draws); the
             # run stops before the stream reaches validation.seed_start (study.py)
-            "train.seed_start": (self.train.seed_start, self.train.seeds + self.train.long),
+            "train.seed_start": (self.train.seed_start, self.train.draws),
             "validation.seed_start": (v.seed_start, v.seeds + v.screen_seeds),
             "heldout.seed_start": (h.seed_start, h.seeds),
         }

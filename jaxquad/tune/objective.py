@@ -29,7 +29,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Assessment", "assess", "rank_key", "lagrangian", "risk", "POS"]
+__all__ = ["Assessment", "assess", "draw_failures", "rank_key", "lagrangian", "risk", "POS"]
 
 POS = np.array([0, 4, 5])  # z, x, y in the metrics' axis order (z, phi, theta, psi, x, y)
 _TINY = 1e-30
@@ -91,6 +91,20 @@ def assess(metrics, base, nominal, stressed, obj, window: int = 0) -> Assessment
     violation = np.where(np.isfinite(violation), violation, 1e30)
     rms = np.sqrt(ms[:, nominal].mean(1))
     return Assessment(f, ratio, worst, dv.sum(1), violation, rms)
+
+
+def draw_failures(metrics, base, obj, window: int = 0) -> np.ndarray:
+    """(S,) how many of the gain sets fail each draw: diverge, or (where neither they nor
+    the base diverge) chatter more than ``max_seed_ratio`` x the base on a constrained
+    input -- the per-draw terms of ``d`` and ``w_j`` above."""
+    ch = np.asarray(metrics["chattering"], np.float64)[:, :, window]  # (P, S, 4)
+    ch0 = np.asarray(base["chattering"], np.float64)[:, window]  # (S, 4)
+    dv = np.asarray(metrics["diverged"], bool)
+    cons = [int(u[1]) - 1 for u in obj.constrained]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        over = (ch > obj.max_seed_ratio * ch0)[..., cons].any(-1)
+    over &= ~dv & ~np.asarray(base["diverged"], bool)[None]
+    return (dv | over).sum(0)
 
 
 def rank_key(a: Assessment) -> np.ndarray:

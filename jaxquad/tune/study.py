@@ -4,14 +4,16 @@ checkpoints.
 Splits (docs/tuning.md, "Honest splits"): generation g trains on fresh draws
 (:func:`train_draws`): ``train.seeds`` over the training horizon with the amplitude scales
 ``train.scales`` cycled over them, and ``train.long`` over the validation horizon with the
-largest scale (their per-seed chattering and divergence enter the constraints). Every
-``validation.every`` generations the strategy's favourite and the best feasible set of
-that generation are evaluated on the fixed validation draws (``validation.seeds`` seeds,
-nominal and with the amplitudes x ``validation.scale``, over the validation horizon). The
-feasible validated sets, best first, go through the robustness screen (:func:`screen`);
-the first that passes is the result (the base gains if none does): every choice is made
-on training or validation draws. The test seeds (``heldout``) are only evaluated after
-the pick (:mod:`jaxquad.tune.heldout`).
+largest scale (their per-seed chattering and divergence enter the constraints), plus
+``train.replay`` long draws that replay the earlier training draws that broke the most
+sets when last run (:func:`update_hard`). Every ``validation.every`` generations the
+strategy's favourite and the best feasible set of that generation are evaluated on the
+fixed validation draws (``validation.seeds`` seeds, nominal and with the amplitudes x
+``validation.scale``, over the validation horizon). The feasible validated sets, best
+first, go through the robustness screen (:func:`screen`); the first that passes is the
+result (the base gains if none does): every choice is made on training or validation
+draws. The test seeds (``heldout``) are only evaluated after the pick
+(:mod:`jaxquad.tune.heldout`).
 
 Budget: ``"Ng"`` runs N generations (the same result on every machine); a wall-clock
 budget stops before the next generation would end past it, keeping time for the final
@@ -35,7 +37,7 @@ import numpy as np
 from jaxquad.jobs.files import atomic_write
 from jaxquad.tune import strategies
 from jaxquad.tune.config import parse_budget
-from jaxquad.tune.objective import Assessment, assess
+from jaxquad.tune.objective import Assessment, assess, draw_failures
 from jaxquad.tune.problem import Problem
 from jaxquad.tune.strategies.base import Told
 
@@ -45,6 +47,7 @@ __all__ = [
     "failures",
     "run_study",
     "train_draws",
+    "update_hard",
     "validation_draws",
 ]
 
@@ -63,16 +66,30 @@ class StudyResult(NamedTuple):
     resumed_from: int | None  # the checkpoint's generation a resumed run started at
 
 
-def train_draws(cfg, gen: int):
+def train_draws(cfg, gen: int, hard=()):
     """Seeds and amplitude scales of generation ``gen``'s training draws: ``(seeds (S,),
-    scales (S,))`` over the training horizon and ``(seeds (L,), scales (L,))`` over the
-    validation horizon (``train.long``, at the largest of ``train.scales``). Generation g
-    draws the seeds ``seed_start + g (S + L) + arange(S + L)``."""
+    scales (S,))`` over the training horizon and ``(seeds (L + R,), scales (L + R,))`` over
+    the validation horizon (``train.long`` fresh and ``train.replay`` replay slots, at the
+    largest of ``train.scales``). Generation g draws the seeds ``seed_start + g (S + L + R)
+    + arange(S + L + R)``; the replay slots take the seeds ``hard`` (hardest first, see
+    :func:`update_hard`) instead of theirs, as many as there are."""
     t = cfg.train
-    S, L = t.seeds, t.long
-    seeds = (t.seed_start + gen * (S + L) + np.arange(S + L)).astype(np.int32)
+    S, L, R = t.seeds, t.long, t.replay
+    seeds = (t.seed_start + gen * t.draws + np.arange(t.draws)).astype(np.int32)
+    h = np.asarray(list(hard)[:R], np.int32)
+    seeds[S + L : S + L + len(h)] = h
     scales = np.resize(np.asarray(t.scales, np.float64), S)
-    return (seeds[:S], scales), (seeds[S:], np.full(L, max(t.scales)))
+    return (seeds[:S], scales), (seeds[S:], np.full(L + R, max(t.scales)))
+
+
+def update_hard(hard: dict, seeds, fails) -> dict:
+    """The pool of hard training draws after a generation: ``hard`` maps a seed to the
+    number of sets that failed it when last run; the long draws ``seeds`` just run are
+    re-scored with ``fails`` (:func:`~jaxquad.tune.objective.draw_failures`), and a seed
+    no set failed leaves the pool. Ordered hardest first (ties: the smaller seed)."""
+    pool = {int(k): int(v) for k, v in hard.items() if k not in set(map(int, seeds))}
+    pool.update({int(s): int(f) for s, f in zip(seeds, fails, strict=True) if f > 0})
+    return dict(sorted(pool.items(), key=lambda kv: (-kv[1], kv[0])))
 
 
 def validation_draws(cfg):
@@ -157,7 +174,16 @@ def _seed_cap(cfg) -> int:
     """Generations before the training stream would reach another split's seeds."""
     t, starts = cfg.train, (cfg.validation.seed_start, cfg.heldout.seed_start, 2**31)
     nxt = min(s for s in starts if s > t.seed_start)
-    return max(1, (nxt - t.seed_start) // (t.seeds + t.long))
+    return max(1, (nxt - t.seed_start) // t.draws)
+
+
+def _popsize(cfg) -> int:
+    """Sets a generation asks for."""
+    return {
+        "cmaes": cfg.cmaes.popsize,
+        "hybrid": cfg.cmaes.popsize,
+        "random": cfg.random.popsize,
+    }.get(cfg.method, 1)
 
 
 def _fingerprint(cfg) -> str:
@@ -196,14 +222,16 @@ def run_study(
 
             raise ConfigError(f"--resume: {ckpt} was written by another configuration")
         gen, state, history, validated = ck["gen"], ck["state"], ck["history"], ck["validated"]
-        timings, spent0 = ck["timings"], ck["spent"]
+        timings, spent0, hard = ck["timings"], ck["spent"], ck["hard"]
         resumed_from = gen
     else:
         resumed_from = None
-        gen, state, history, validated = 0, strat.init(), [], []
+        gen, state, history, validated, hard = 0, strat.init(), [], [], {}
         timings, spent0 = {"compile": 0.0, "train": 0.0, "validation": 0.0}, 0.0
     cap = _seed_cap(cfg)
-    val_chunk = problem.chunk(3 * len(vs))
+    # one program for every call over the validation horizon: validation, long draws, screen
+    long_lanes = (_popsize(cfg) + 1) * (cfg.train.long + cfg.train.replay)
+    val_chunk = problem.chunk(max(3 * len(vs), long_lanes))
     per_val = timings.get("per_validation")
 
     def spent():
@@ -253,7 +281,7 @@ def run_study(
             return
         ck = dict(
             fingerprint=_fingerprint(cfg), gen=gen, state=state, history=history,
-            validated=validated, timings=timings, spent=spent(),
+            validated=validated, timings=timings, spent=spent(), hard=hard,
         )  # fmt: skip
         atomic_write(ckpt, pickle.dumps(ck))
 
@@ -277,12 +305,14 @@ def run_study(
         frac = gen / amount if kind == "generations" else min(1.0, spent() / amount)
         t1 = time.perf_counter()
         ask = strat.ask(state, frac)
-        (seeds, scales), (lseeds, lscales) = train_draws(cfg, gen)
+        (seeds, scales), (lseeds, lscales) = train_draws(cfg, gen, hard)
+        replayed = min(len(hard), cfg.train.replay)
         nom_short, stressed = _masks(scales)
         nominal = nom_short
         short = m, b = problem.forward(ask.thetas, seeds, scales, "train")
         if len(lseeds):
             long = problem.forward(ask.thetas, lseeds, lscales, "validation", val_chunk)
+            hard = update_hard(hard, lseeds, draw_failures(*long, cfg.objective))
             m, b = _concat(short, long)
             nominal = np.r_[nominal, np.zeros(len(lseeds), bool)]
             stressed = np.r_[stressed, np.ones(len(lseeds), bool)]
@@ -309,6 +339,8 @@ def run_study(
             "best_rms": float(a.rms[feas].min()) if feas.any() else float("nan"),
             "min_violation": float(a.violation.min()),
             "loss": float("nan") if told.loss is None else told.loss,
+            "replayed": replayed,
+            "hard": len(hard),
             **strat.describe(state),
             "theta": strat.favourite(state).copy(),
         }
