@@ -9,7 +9,8 @@ dt = 1 ms. The batch is a Monte Carlo over seeds of the default disturbance fami
 (:mod:`jaxquad.plant.family`) run by the batch engine (:func:`jaxquad.batch.run`: chunks, blocks of
 ``lanes`` runs per device in the lanes layout, all devices at once).
 Compile and run are timed separately (``lower(...).compile()``); run times are medians over
-``repeats`` warm calls.
+``repeats`` warm calls. ``reference``: the trajectory tracked (:data:`REFERENCES`; the
+Section 5 helix by default), so the cost of another reference kind can be compared.
 """
 
 from __future__ import annotations
@@ -27,19 +28,45 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["bench_one", "run", "main_devices"]
+__all__ = ["bench_one", "run", "main_devices", "REFERENCES"]
+
+#: the references of ``jaxquad bench --reference``: ``[reference]`` tables
+#: (:mod:`jaxquad.config.reference`), missions of the paper's size and speed
+REFERENCES = {
+    "helix": {},  # Section 5, closed form (jaxquad.plant.references.helix)
+    "hover": {"kind": "hover"},
+    "steps": {
+        "kind": "steps",
+        "points": [[0, 0, 1, 0], [1, 0, 1.5, 0], [1, 1, 2, 0.5], [0, 1, 1.5, 0], [0, 0, 1, 0]],
+        "times": [0, 10, 25, 40, 60],
+        "blend": 4.0,
+    },  # 13 segments of degree 5
+    "circle": {"kind": "circle", "climb": 1 / 7},  # the helix as the general form
+    "lemniscate": {"kind": "lemniscate", "z0": 1.0},  # 2 harmonics
+    "waypoints": {
+        "kind": "waypoints",
+        "points": [[0, 0, 1, 0], [2, 0, 1.5, 0], [2, 2, 2, 0.5], [0, 2, 2.5, 1.0],
+                   [-2, 2, 2, 0.5], [-2, 0, 1.5, 0], [0, -1, 1, 0], [0, 0, 1, 0]],
+        "speed": 0.5,
+    },  # minimum jerk: 9 segments of degree 5
+}  # fmt: skip
 
 
 def _peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _setup(controller: str, dtype):
-    from jaxquad.config import load_config
+def _setup(controller: str, dtype, reference: str = "helix"):
+    """``(controller, params, scenario)``; the scenario is None (the engine's default, the
+    paper's) for the helix."""
+    from jaxquad.config import parse_config
     from jaxquad.control.registry import build
 
-    cfg = load_config(None, {"sim.dtype": "float64" if dtype == jnp.float64 else "float32"})
-    return build(controller, cfg)
+    if reference not in REFERENCES:
+        raise ValueError(f"reference must be one of {tuple(REFERENCES)}, got {reference!r}")
+    dt = "float64" if dtype == jnp.float64 else "float32"
+    cfg = parse_config({"sim": {"dtype": dt}, "reference": REFERENCES[reference]})
+    return *build(controller, cfg), (None if reference == "helix" else cfg.scenario())
 
 
 def bench_one(
@@ -51,17 +78,21 @@ def bench_one(
     chunk=None,
     dt=1e-3,
     lanes=None,
+    reference="helix",
 ) -> dict:
     """Time one configuration of :func:`jaxquad.batch.run` (a Monte Carlo over ``batch`` seeds
-    of the default disturbance family, one gain set); compile and run reported separately."""
+    of the default disturbance family, one gain set, tracking ``reference``, a key of
+    :data:`REFERENCES`); compile and run reported separately."""
     from jaxquad import batch as engine
     from jaxquad.plant.family import DisturbanceFamily
     from jaxquad.sim.closed_loop import SimConfig
 
-    ctrl, params = _setup(controller, dtype)
+    ctrl, params, scenario = _setup(controller, dtype, reference)
     cfg = SimConfig(dt=dt, duration=steps * dt, windows=((0.0, steps * dt),), decimate=0)
     family = DisturbanceFamily()
-    kw = dict(cfg=cfg, chunk_size=chunk, lanes=lanes, progress=False, dtype=dtype)
+    kw = dict(
+        cfg=cfg, scenario=scenario, chunk_size=chunk, lanes=lanes, progress=False, dtype=dtype
+    )
     seeds = np.arange(batch)
     first = engine.run(ctrl, params, None, seeds, family=family, **kw)
     times = [
@@ -72,6 +103,7 @@ def bench_one(
     info = first.info
     return dict(
         controller=controller,
+        reference=reference,
         batch=batch,
         chunk=info["chunk_size"],
         lanes=info["lanes"],
@@ -87,13 +119,15 @@ def bench_one(
 
 def _table(rows: list[dict]) -> str:
     head = (
-        f"{'ctrl':5} {'dtype':7} {'dev':>3} {'batch':>6} {'chunk':>6} {'lanes':>5} {'steps':>5} "
-        f"{'compile s':>9} {'run s':>8} {'M env-steps/s':>13} {'peak RSS MiB':>12}"
+        f"{'ctrl':5} {'reference':10} {'dtype':7} {'dev':>3} {'batch':>6} {'chunk':>6} "
+        f"{'lanes':>5} {'steps':>5} {'compile s':>9} {'run s':>8} {'M env-steps/s':>13} "
+        f"{'peak RSS MiB':>12}"
     )
     lines = [head, "-" * len(head)]
     for r in rows:
         lines.append(
-            f"{r['controller']:5} {r['dtype']:7} {r['devices']:>3} {r['batch']:>6} "
+            f"{r['controller']:5} {r.get('reference', 'helix'):10} {r['dtype']:7} "
+            f"{r['devices']:>3} {r['batch']:>6} "
             f"{r['chunk']:>6} {r['lanes']:>5} {r['steps']:>5} "
             f"{r['compile_s']:>9.2f} {r['run_s']:>8.3f} "
             f"{r['env_steps_per_s'] / 1e6:>13.3f} {r['peak_rss_mib']:>12.0f}"
@@ -101,15 +135,17 @@ def _table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def run(controllers, batches, chunks, dtypes, steps, repeats, lanes=None) -> list[dict]:
+def run(
+    controllers, batches, chunks, dtypes, steps, repeats, lanes=None, references=("helix",)
+) -> list[dict]:
     rows = []
-    for c in controllers:
+    for c, ref in itertools.product(controllers, references):
         for dt in dtypes:
             for b in batches:
                 for ch, ln in itertools.product(chunks or [None], lanes or [None]):
                     if ch is not None and ch > b:
                         continue
-                    r = bench_one(c, b, steps, dt, repeats, ch, lanes=ln)
+                    r = bench_one(c, b, steps, dt, repeats, ch, lanes=ln, reference=ref)
                     print(_table([r]).splitlines()[-1], flush=True)
                     rows.append(r)
     return rows
@@ -153,6 +189,7 @@ if __name__ == "__main__":  # worker: one device count, rows as JSON on the last
         jax.config.update("jax_enable_x64", True)
     dts = [jnp.float64 if d == "float64" else jnp.float32 for d in a["dtypes"]]
     res = run(
-        a["controllers"], a["batches"], a["chunks"], dts, a["steps"], a["repeats"], a.get("lanes")
-    )
+        a["controllers"], a["batches"], a["chunks"], dts, a["steps"], a["repeats"], a.get("lanes"),
+        a.get("references", ["helix"]),
+    )  # fmt: skip
     print(json.dumps(res))

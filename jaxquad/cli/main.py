@@ -92,6 +92,9 @@ def _bench(args) -> int:
     for d in args.dtypes:
         if d not in ("float32", "float64"):
             raise UsageError(f"--dtypes: {d!r} is not float32 or float64")
+    for r in args.reference:
+        if r not in bench.REFERENCES:
+            raise UsageError(f"--reference: {r!r} is not one of {', '.join(bench.REFERENCES)}")
     if args.json:
         _check_out_dir(str(Path(args.json).parent) or ".")
     opts = dict(
@@ -103,6 +106,7 @@ def _bench(args) -> int:
         steps=args.steps,
         repeats=args.repeats,
         devices=args.devices,
+        references=args.reference,
     )
     print(bench.header(), flush=True)
     rows = bench.main_devices(argparse.Namespace(**opts))
@@ -137,6 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--dtypes", type=lambda t: t.split(","), default=["float32"])
     b.add_argument("--devices", type=_ints, default=[1, 2], help="device counts, e.g. 1,2")
     b.add_argument("--steps", type=int, default=200, help="closed-loop steps per run")
+    b.add_argument(
+        "--reference", type=lambda t: t.split(","), default=["helix"],
+        help="reference kinds, e.g. helix,lemniscate,waypoints (jaxquad.batch.bench.REFERENCES)",
+    )  # fmt: skip
     b.add_argument("--repeats", type=int, default=3)
     b.add_argument("--json", help="write the rows as JSON to this file")
     b.set_defaults(func=_bench)

@@ -8,11 +8,11 @@ from typing import TYPE_CHECKING
 
 import jax.numpy as jnp
 
+from jaxquad.config import reference
 from jaxquad.control import params
 from jaxquad.control.params import CMTCGains, FuzzyDesign, PTCMGains, _sets, default_design
 from jaxquad.plant.disturbance import Disturbance, Variation
 from jaxquad.plant.dynamics import PlantParams
-from jaxquad.plant.reference import HelixReference
 from jaxquad.plant.scenario import Scenario, cast, paper_scenario
 
 if TYPE_CHECKING:
@@ -22,18 +22,20 @@ __all__ = ["scenario", "design", "ptcm_gains", "cmtc_gains"]
 
 
 def scenario(cfg: Config) -> Scenario:
-    """Section 5 scenario with the configured plant, D(t), variations, reference, X(0)."""
+    """Section 5 scenario with the configured plant, D(t), variations, reference (any kind,
+    :mod:`jaxquad.config.reference`), X(0)."""
     dt, d, r = cfg.dtype, cfg.disturbance, cfg.reference
     a = lambda v: jnp.asarray(v, dt)  # noqa: E731
     base = paper_scenario(dt)
+    ref = reference.build(r, dt)
     return base._replace(
         plant=cast(PlantParams(**cfg.plant.model_dump()), dt),
         variation=Variation(a(d.dm_amp), a(d.dI_amp), a(d.variation_freq), a(0.0)),
         disturbance=Disturbance(
             *(a(getattr(d, f)) for f in Disturbance._fields),
         ),
-        reference=HelixReference(a(r.z0), a(r.climb), a(r.radius), a(r.omega), a(r.psi)),
-        x0=jnp.concatenate([a(r.x0), jnp.zeros(6, dt)]),
+        reference=ref,
+        x0=a(reference.initial_state(r, ref)),
     )
 
 

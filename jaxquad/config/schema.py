@@ -13,7 +13,6 @@ call ``jax.config.update("jax_enable_x64", True)`` themselves.
 
 from __future__ import annotations
 
-import math
 import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
@@ -23,6 +22,7 @@ import jax.numpy as jnp
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from jaxquad.config import build
+from jaxquad.config.reference import HelixSection, ReferenceSection, check_kind, check_step
 from jaxquad.control.params import (
     DESIGN_DEFAULTS,
     TABLE2_CMTC,
@@ -32,7 +32,6 @@ from jaxquad.control.params import (
     PTCMGains,
 )
 from jaxquad.fuzzy import METHODS
-from jaxquad.plant.reference import INITIAL_X
 from jaxquad.plant.scenario import Scenario
 
 __all__ = [
@@ -84,15 +83,6 @@ class DisturbanceSection(_M):
     dm_amp: Annotated[float, Field(ge=0)] = 1.2
     dI_amp: Annotated[list[float], Field(min_length=3, max_length=3)] = [0.7e-2, 0.7e-2, 1e-2]
     variation_freq: Annotated[float, Field(ge=0)] = 1.0
-
-
-class ReferenceSection(_M):
-    z0: float = 0.5
-    climb: float = 1 / 7
-    radius: Annotated[float, Field(ge=0)] = 2.0
-    omega: float = math.pi / 20
-    psi: float = 0.0
-    x0: Vec6 = list(INITIAL_X)
 
 
 def _positive(name):
@@ -170,10 +160,12 @@ class Config(_M):
     sim: SimSection = SimSection()
     plant: PlantSection = PlantSection()
     disturbance: DisturbanceSection = DisturbanceSection()
-    reference: ReferenceSection = ReferenceSection()
+    reference: ReferenceSection = HelixSection()  # any kind (jaxquad.config.reference)
     ptcm: PTCMSection = PTCMSection()
     cmtc: CMTCSection = CMTCSection()
     design: DesignSection = DesignSection()
+
+    _kind = field_validator("reference", mode="before")(classmethod(lambda cls, v: check_kind(v)))
 
     # --- pytrees -----------------------------------------------------------------------
     @property
@@ -241,16 +233,22 @@ def format_error(err: ValidationError) -> str:
     return f"config field '{loc.lstrip('.') or '(top level)'}': {msg}"
 
 
-def parse_config(data: dict) -> Config:
-    """Validate a configuration mapping; raises :class:`ConfigError`."""
+def parse_config(data: dict, root: str | Path | None = None) -> Config:
+    """Validate a configuration mapping; raises :class:`ConfigError`. ``root``: the folder
+    relative paths in it (``reference.path``) are read from (default: the working
+    directory)."""
     try:
-        cfg = Config.model_validate(data)
+        cfg = Config.model_validate(data, context={"root": root})
     except ValidationError as err:
         raise ConfigError(format_error(err)) from None
     if cfg.sim.duration < cfg.sim.dt:
         raise ConfigError(
             f"config field 'sim.duration': must be at least one step (dt = {cfg.sim.dt:g} s)"
         )
+    try:
+        check_step(cfg.reference, cfg.sim.dt)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     if cfg.design.sigma_lo > cfg.design.sigma_hi:
         raise ConfigError("config field 'design.sigma_lo': must be <= design.sigma_hi")
     _check_variation(cfg)
@@ -314,4 +312,4 @@ def load_config(path: str | Path | None, overrides: dict | None = None) -> Confi
             if not isinstance(node, dict):
                 raise ConfigError(f"config field '{p}': must be a table")
         node[leaf] = value
-    return parse_config(data)
+    return parse_config(data, None if path is None else Path(path).parent)

@@ -114,11 +114,12 @@ def base_data(cfg, root: Path | None = None) -> dict:
 
 def base_config(cfg, root: Path | None = None) -> Config:
     """The validated base (:func:`base_data`) of a sweep or report config ``cfg``, with its
-    dtype; the base's ``[sim]`` is dropped (the job's own ``[sim]`` decides the rollout)."""
+    dtype; the base's ``[sim]`` is dropped (the job's own ``[sim]`` decides the rollout).
+    A relative ``reference.path`` is read from ``root``, as the base files are."""
     base = base_data(cfg, root)
     base.pop("sim", None)
     try:
-        base_cfg = parse_config(base)
+        base_cfg = parse_config(base, root)
     except ConfigError as err:
         raise ConfigError(f"base: {err}") from None
     base_cfg.sim.dtype = cfg.sim.dtype

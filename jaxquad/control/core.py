@@ -32,7 +32,7 @@ from jaxquad.fuzzy import weighted_average_basis as t1_basis
 from jaxquad.numerics import compensated
 from jaxquad.numerics.fusion import materialize
 from jaxquad.numerics.unrolled import axis_sum
-from jaxquad.plant.reference import HelixReference, desired_attitude, reference
+from jaxquad.plant.reference import Reference, desired_attitude, reference
 
 __all__ = [
     "Controller",
@@ -103,15 +103,18 @@ class Errors(NamedTuple):
     x_d: Array  # (6,) desired positions (phi/theta from the command filter)
 
 
-def errors(ref: HelixReference, cf: Array, X: Array, t: Array, offset: Array | None = None):
+def errors(ref: Reference, cf: Array, X: Array, t: Array, offset: Array | None = None):
     """Tracking errors against the reference; ``cf`` (2, 2) is the command filter state.
 
-    ``offset`` (12,), if given, is ``X - X_ref(t)`` of the helix reference (phi, theta entries
-    of X_ref are zero), carried by the rollout so that position errors of a float32 run are
-    not the difference of two rounded positions of metres (:mod:`jaxquad.sim`, "Shifted
-    frame"); without it the errors are ``X_ref(t) - X``.
+    ``ref``: a reference of any kind (:mod:`jaxquad.plant.references`). ``offset`` (12,), if
+    given, is ``X - X_ref(t)`` (phi, theta entries of X_ref are zero), carried by the rollout
+    so that position errors of a float32 run are not the difference of two rounded positions
+    of metres (:mod:`jaxquad.sim`, "Shifted frame"); without it the errors are ``X_ref(t) - X``.
     """
     pos, vel, acc = reference(ref, t)
+    lanes = X.shape[1:]  # a reference shared by the lanes has a trailing axis of 1
+    if pos.shape[1:] != lanes:
+        pos, vel, acc = (jnp.broadcast_to(a, (6, *lanes)) for a in (pos, vel, acc))
     if offset is None:
         e, e_dot = pos - X[:6], vel - X[6:]
     else:

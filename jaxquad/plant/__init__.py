@@ -1,5 +1,6 @@
 """The plant side of a rollout: Eq. 6 dynamics, disturbances d1..d6 and parameter variations,
-the helix reference and Eq. 10, the scenario pytree, seeded disturbance families, RK4."""
+the reference trajectories (:mod:`jaxquad.plant.references`) and Eq. 10, the scenario
+pytree, seeded disturbance families, RK4."""
 
 from jaxquad.plant.disturbance import gust_signal
 from jaxquad.plant.dynamics import (

@@ -43,7 +43,8 @@ def plant_step_offset(sc: Scenario, t: Array, offset: Array, u: Array, dt: Array
 
     The same RK4 step of the same state ``X = X_ref(t) + offset`` (Eq. 6 never reads the
     positions z, x, y, so their rounding in X does not matter), but the new offset is
-    ``offset + (dX - dX_ref)``, with the reference increment in closed form: the offset of a
+    ``offset + (dX - dX_ref)``, with the reference increment in closed form (any reference
+    kind, :func:`~jaxquad.plant.references.reference_increment`): the offset of a
     float32 run keeps ulps of millimetres, not of the metres travelled (:mod:`jaxquad.sim`).
     The step works on the rows of the state (:func:`~jaxquad.plant.scenario.plant_rhs_rows`)
     and stacks the new offset once (:mod:`jaxquad.numerics.fusion`).

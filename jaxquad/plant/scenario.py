@@ -20,7 +20,7 @@ from jaxquad.plant.disturbance import (
 )
 from jaxquad.plant.disturbance import time_terms as disturbance_time_terms
 from jaxquad.plant.dynamics import PlantParams, acceleration_rows
-from jaxquad.plant.reference import HelixReference, default_reference, initial_state
+from jaxquad.plant.reference import Reference, default_reference, initial_state
 
 __all__ = ["Scenario", "paper_scenario", "plant_rhs", "plant_rhs_rows", "time_terms", "cast"]
 
@@ -31,7 +31,7 @@ class Scenario(NamedTuple):
     plant: PlantParams  # nominal Table 1 values
     variation: Variation  # time-varying mass / inertia
     disturbance: Disturbance  # d1..d6
-    reference: HelixReference
+    reference: Reference  # any kind (:mod:`jaxquad.plant.references`); default the helix
     x0: Array  # (12,) initial state
     noise_std: Array  # (12,) std of additive Gaussian measurement noise on the state
     noise_key: Array  # (2,) uint32 raw PRNG key of the noise (used if SimConfig.noise)

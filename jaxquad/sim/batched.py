@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxquad.plant.family import DisturbanceFamily, FamilyStructure, sample_scenario
+from jaxquad.plant.references import PolyHarmonicReference
 from jaxquad.sim.closed_loop import SimConfig, rollout
 from jaxquad.sim.lanes import from_lanes, to_lanes
 
@@ -74,10 +75,17 @@ def evaluate_pairs(
         return sample_scenario(jax.random.key(seed), base, structure, r)
 
     scs = jax.vmap(draw, in_axes=(0, b_axis, r_axis))(seeds, base, ranges)
+    # a shared general reference stays one copy (trailing lane axis 1, like the design):
+    # per lane, its segment tables (K x 4 x (D + 1)) were read twice a step from memory
+    shared_ref = scenarios is None and isinstance(scenario.reference, PolyHarmonicReference)
+    if shared_ref:
+        scs = scs._replace(reference=None)
     if designs is None:
         scs, design = to_lanes(scs, params.design)
     else:
         scs, design = to_lanes(scs), to_lanes(designs)
+    if shared_ref:
+        scs = scs._replace(reference=jax.tree.map(lambda a: a[..., None], scenario.reference))
     p = params._replace(gains=to_lanes(gains), design=design)
     metrics, traj = rollout(controller, p, scs, cfg)
     return (from_lanes(metrics), from_lanes(traj)) if trajectory else from_lanes(metrics)

@@ -17,9 +17,10 @@ every operation of a step is a contiguous, vectorisable loop over the lanes, whi
 ``vmap`` (lanes outermost, inner axes of 3 or 9) is not. Lane ``i`` computes exactly the
 arithmetic of an unbatched rollout of its own leaves.
 
-Shifted frame. The plant state is carried as its offset from the helix reference,
-``X - X_ref(t)`` (:func:`~jaxquad.plant.reference.reference_state`; the phi, theta entries of
-``X_ref`` are zero), advanced by the RK4 increment of the true state minus the reference's
+Shifted frame. The plant state is carried as its offset from the reference (any kind,
+:mod:`jaxquad.plant.references`), ``X - X_ref(t)``
+(:func:`~jaxquad.plant.reference.reference_state`; the phi, theta entries of ``X_ref`` are
+zero), advanced by the RK4 increment of the true state minus the reference's
 closed-form increment (:func:`~jaxquad.plant.integrate.plant_step_offset`). In exact arithmetic this
 is the same simulation; in float32 the position errors the controller sees are exact to ulps
 of millimetres instead of being the difference of two positions of metres rounded to
@@ -180,7 +181,8 @@ def _input_ok(u: Array, cfg: SimConfig) -> Array:
 
 
 def _healthy(offset: Array, e: Array, cfg: SimConfig) -> Array:
-    """The envelope of a state (in the shifted frame; the reference's rates are < 0.4)."""
+    """The envelope of a state (in the shifted frame: the rates are relative to the
+    reference's, the attitude absolute)."""
     finite = axis_all(jnp.isfinite(offset), 0)
     att = axis_all(jnp.abs(offset[1:3]) < cfg.max_angle, 0)
     rates = axis_all(jnp.abs(offset[6:]) < cfg.max_rate, 0)
