@@ -177,15 +177,6 @@ def _seed_cap(cfg) -> int:
     return max(1, (nxt - t.seed_start) // t.draws)
 
 
-def _popsize(cfg) -> int:
-    """Sets a generation asks for."""
-    return {
-        "cmaes": cfg.cmaes.popsize,
-        "hybrid": cfg.cmaes.popsize,
-        "random": cfg.random.popsize,
-    }.get(cfg.method, 1)
-
-
 def _fingerprint(cfg) -> str:
     return cfg.model_dump_json(exclude={"budget"})
 
@@ -230,7 +221,7 @@ def run_study(
         timings, spent0 = {"compile": 0.0, "train": 0.0, "validation": 0.0}, 0.0
     cap = _seed_cap(cfg)
     # one program for every call over the validation horizon: validation, long draws, screen
-    long_lanes = (_popsize(cfg) + 1) * (cfg.train.long + cfg.train.replay)
+    long_lanes = (strat.popsize + 1) * (cfg.train.long + cfg.train.replay)
     val_chunk = problem.chunk(max(3 * len(vs), long_lanes))
     per_val = timings.get("per_validation")
 

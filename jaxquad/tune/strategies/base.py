@@ -36,6 +36,7 @@ class Told(NamedTuple):
 
 class Strategy(Protocol):
     name: str
+    popsize: int  # the most sets one ask returns
 
     def init(self): ...
 

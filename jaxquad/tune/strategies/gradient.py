@@ -21,6 +21,7 @@ _OPT = {"adam": optax.adam, "sgd": optax.sgd, "adabelief": optax.adabelief, "nad
 
 class Gradient:
     name = "gradient"
+    popsize = 1  # one iterate
 
     def __init__(self, theta0, lo, hi, optimizer, learning_rate, clip_norm, penalty, dual_step):
         self.theta0, self.lo, self.hi = np.asarray(theta0), np.asarray(lo), np.asarray(hi)

@@ -16,6 +16,7 @@ class Hybrid:
 
     def __init__(self, cma, grad, switch: float):
         self.cma, self.grad, self.switch = cma, grad, switch
+        self.popsize = cma.popsize
 
     def init(self):
         return {"phase": "cmaes", "cmaes": self.cma.init(), "gradient": None}
