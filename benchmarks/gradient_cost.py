@@ -26,6 +26,9 @@ def main() -> None:
     p.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--block", type=int, default=None, help="steps per block (~sqrt(n))")
+    p.add_argument("--xla", action="append", default=[], metavar="KEY=VALUE",
+                   help="an XLA compiler option for the gradient program (repeatable)")
+    p.add_argument("--skip-forward", action="store_true")
     a = p.parse_args()
     if a.dtype == "float64":
         jax.config.update("jax_enable_x64", True)
@@ -51,7 +54,8 @@ def main() -> None:
         jnp.zeros(4, dt), jnp.asarray(1.0, dt),
     )  # fmt: skip
     rows = []
-    for scheme in ["forward", "value_and_grad"]:
+    opts = dict(kv.split("=", 1) for kv in a.xla)
+    for scheme in ["value_and_grad"] if a.skip_forward else ["forward", "value_and_grad"]:
         sim = pb.sim("train", remat=scheme != "forward")
         if a.block is not None and scheme != "forward":
             sim = sim._replace(remat_block=a.block)
@@ -59,7 +63,7 @@ def main() -> None:
 
         fn = jax.jit(loss if scheme == "forward" else jax.value_and_grad(loss, has_aux=True))
         t = time.perf_counter()
-        exe = fn.lower(*args).compile()
+        exe = fn.lower(*args).compile(compiler_options=opts if scheme != "forward" else None)
         compile_s = time.perf_counter() - t
         times = []
         for _ in range(a.repeats):

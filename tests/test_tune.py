@@ -204,6 +204,8 @@ def test_resume_refuses_another_configuration(smoke_run, tmp_path, capsys):
         ({"random": {"box": [2.0, 3.0]}}, "random.box"),
         ({"gradient": {"optimizer": "lbfgs"}}, "gradient.optimizer"),
         ({"hybrid": {"switch": 1.0}}, "hybrid.switch"),
+        ({"hybrid": {"length": 1.5}}, "hybrid.length"),
+        ({"hybrid": {"mode": "blend"}}, "hybrid.mode"),
         ({"unknown": 1}, "unknown"),
     ],
 )
@@ -469,6 +471,76 @@ def test_hybrid_switches_at_its_share_of_the_budget():
     fav = h.favourite(st)
     b = h.ask(st, 0.5)
     assert b.grad and np.array_equal(b.thetas[0], fav)  # the gradient starts at CMA's mean
+
+
+def _ill_conditioned_run(make, gens=60, seed=0):
+    """f = sum w_i x_i^2 with curvatures 1..1000 in 30-D (the separable test's problem),
+    the exact gradient of log f wherever a strategy asks for one."""
+    n, w = 30, 10.0 ** np.linspace(0, 3, 30)
+    cma = strategies.CMAES(np.ones(n), np.full(n, -9.0), np.full(n, 9.0), 16, 0.5, seed, True)
+    s = make(cma)
+    state, asked = s.init(), []
+    for _ in range(gens):
+        ask = s.ask(state, 0.0)
+        asked.append(ask)
+        ff = np.log(np.sum(w * ask.thetas**2, 1))
+        z = np.zeros((16, 4))
+        told = strategies.Told(objective.Assessment(ff, z, z, np.zeros(16), np.zeros(16), ff))
+        if ask.grad:
+            gr = 2 * w * ask.at / np.sum(w * ask.at**2)
+            told = told._replace(loss=0.0, g=np.zeros(4), grad=gr)
+        state = s.tell(state, ask, told)
+    return s, state, asked, w
+
+
+def _injected(length=0.5):
+    n = 30
+    grad = strategies.Gradient(
+        np.ones(n), np.full(n, -9.0), np.full(n, 9.0), "adam", 0.03, 1.0, 10.0, 1.0
+    )
+    return lambda cma: strategies.Injected(cma, grad, 2, length)
+
+
+def test_injected_point_is_the_natural_gradient_step_of_the_asked_length():
+    """After a generation with a gradient, the next population's first set is CMA-ES's
+    mean plus -C grad scaled to 0.5 sqrt(n) in C's Mahalanobis norm, C = sigma^2
+    diag(variances sigma_vec^2) (separable CMA-ES keeps its diagonal in sigma_vec): checked by hand from pycma's sigma and variances, against the exact
+    gradient of the problem at the mean the gradient was asked at."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # pycma warns of an injected point it was not told
+        s, state, asked, w = _ill_conditioned_run(_injected(0.5), gens=4)
+        es = state["cmaes"]["es"]
+        at = asked[-1].at
+        mean = np.asarray(es.mean) + 1.0  # theta0 = 1
+        nxt = s.ask(state, 0.0)
+    assert [a.grad for a in asked] == [False, False, True, True]
+    gr = 2 * w * at / np.sum(w * at**2)
+    c = es.sigma**2 * np.asarray(es.sm.variances) * np.asarray(es.sigma_vec.scaling) ** 2
+    d = nxt.thetas[0] - mean
+    np.testing.assert_allclose(d / np.linalg.norm(d), -c * gr / np.linalg.norm(c * gr), atol=1e-9)
+    np.testing.assert_allclose(np.sqrt(np.sum(d**2 / c)), 0.5 * np.sqrt(30), rtol=1e-6)
+    assert state["injected"] == 2
+
+
+def test_gradient_injection_speeds_cmaes_up_on_an_ill_conditioned_problem():
+    """Why ``hybrid.mode = "inject"``: with one natural-gradient candidate in each
+    population of 16, the 30-D quadratic of curvatures 1..1000 is ~2x lower after 60
+    generations than plain separable CMA-ES on the same seeds (measured: mean 10.2 against
+    ~20); a gradient of the wrong sign makes it worse than CMA-ES."""
+    f = {}
+    for name, make in [("cmaes", lambda c: c), ("inject", _injected(0.5))]:
+        vals = []
+        for seed in range(4):
+            s, state, _, w = _ill_conditioned_run(make, seed=seed)
+            vals.append(np.sum(w * s.favourite(state) ** 2))
+        f[name] = np.mean(vals)
+    assert f["inject"] < f["cmaes"] / 1.5, f
+    # its state pickles and continues bit for bit (what --resume relies on)
+    s, state, _, _ = _ill_conditioned_run(_injected(0.5), gens=5)
+    copy = pickle.loads(pickle.dumps(state))
+    np.testing.assert_array_equal(s.ask(state, 0.0).thetas, s.ask(copy, 0.0).thetas)
 
 
 # --- the driver on a synthetic problem ---------------------------------------------------

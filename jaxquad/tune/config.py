@@ -136,7 +136,13 @@ class Gradient(_M):
 
 
 class Hybrid(_M):
-    switch: Frac = 0.7  # share of the budget CMA-ES gets before the gradient refines
+    # "inject": CMA-ES throughout, each generation's population carrying a step along the
+    # natural gradient of the augmented Lagrangian at its mean (pycma's inject);
+    # "switch": CMA-ES for `switch` of the budget, then the gradient loop from its mean
+    mode: Literal["inject", "switch"] = "inject"
+    switch: Frac = 0.7  # mode "switch": share of the budget CMA-ES gets
+    start: NonNeg = 2  # mode "inject": first generation with a gradient
+    length: Annotated[float, Field(gt=0, le=1)] = 0.5  # "inject": Mahalanobis length / sqrt(n)
 
 
 class TuneConfig(_M):

@@ -311,7 +311,13 @@ def run_study(
         told = Told(a)
         if ask.grad:
             loss, g, grad = problem.value_and_grad(
-                ask.thetas[0], seeds, scales, short[1], nom_short, ask.lam, ask.mu
+                ask.thetas[0] if ask.at is None else ask.at,
+                seeds,
+                scales,
+                short[1],
+                nom_short,
+                ask.lam,
+                ask.mu,
             )
             told = Told(a, loss, g, grad)
         state = strat.tell(state, ask, told)

@@ -5,10 +5,12 @@ hybrid (CMA-ES for the basin, the gradient to refine). ``make(cfg, theta0, lo, h
 from jaxquad.tune.strategies.base import Ask, Strategy, Told
 from jaxquad.tune.strategies.cmaes import CMAES
 from jaxquad.tune.strategies.gradient import Gradient
-from jaxquad.tune.strategies.hybrid import Hybrid
+from jaxquad.tune.strategies.hybrid import Hybrid, Injected
 from jaxquad.tune.strategies.random import RandomSearch
 
-__all__ = ["Ask", "CMAES", "Gradient", "Hybrid", "RandomSearch", "Strategy", "Told", "make"]
+__all__ = [
+    "Ask", "CMAES", "Gradient", "Hybrid", "Injected", "RandomSearch", "Strategy", "Told", "make",
+]  # fmt: skip
 
 
 def make(cfg, theta0, lo, hi) -> Strategy:
@@ -26,4 +28,7 @@ def make(cfg, theta0, lo, hi) -> Strategy:
     )
     if cfg.method == "gradient":
         return grad
-    return Hybrid(cma, grad, cfg.hybrid.switch)
+    h = cfg.hybrid
+    if h.mode == "inject":
+        return Injected(cma, grad, h.start, h.length)
+    return Hybrid(cma, grad, h.switch)
