@@ -11,7 +11,9 @@ The common path, one import::
     res = jq.batch.run(ctrl, params, gain_sets, range(4096), family=jq.DisturbanceFamily())
 
 ``evaluate`` is pure, jitted and differentiable (seeds x gain sets -> metrics (G, S, ...));
-``batch.run`` is the host-side engine (chunks, devices, tables, progress). Importing jaxquad
+``batch.run`` is the host-side engine (chunks, devices, tables, progress);
+``load_results(DIR)`` reads the per-run tables of a sweep or report folder (Parquet, as
+pyarrow tables; ``.to_pandas()`` with pandas installed). Importing jaxquad
 initialises no JAX backend, switches no ``jax.config`` flag and picks no plotting backend.
 """
 
@@ -26,6 +28,7 @@ from jaxquad.control.ptcm import PTCMParams, ptcm
 from jaxquad.control.registry import CONTROLLERS
 from jaxquad.plant import DisturbanceFamily, Scenario, family, paper_scenario
 from jaxquad.sim import SimConfig, evaluate, from_lanes, to_lanes
+from jaxquad.tables import Results, load_results
 
 __all__ = [
     "AXES",
@@ -35,6 +38,7 @@ __all__ = [
     "ConfigError",
     "DisturbanceFamily",
     "PTCMParams",
+    "Results",
     "Scenario",
     "SimConfig",
     "batch",
@@ -48,6 +52,7 @@ __all__ = [
     "fuzzy",
     "grid_gains",
     "load_config",
+    "load_results",
     "make",
     "paper_scenario",
     "ptcm",

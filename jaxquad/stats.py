@@ -27,6 +27,17 @@ never a silently narrowed interval.
 
 :func:`wilson` is the Wilson score interval of a binomial proportion ``k / n``, clipped to
 [0, 1] (for ``k = 0`` it is ``[0, z^2 / (n + z^2)]``).
+
+Two sets compared on the same seeds (``jaxquad report`` with several gain sets or both
+controllers): :func:`paired_difference` bootstraps the difference of their means and
+quantiles over the seeds with one set of :func:`bootstrap_counts` for both (a resample
+draws the same seeds of each set, so the interval is that of the paired difference, much
+narrower than two marginal intervals suggest), and the per-seed win rate (the fraction of
+seeds where the compared set is lower, ties counted half) with its bootstrap interval;
+:func:`paired_rate_difference` is the difference of two divergence rates on the same seeds
+with Newcombe's hybrid score interval for paired proportions (Newcombe 1998, Stat. Med.
+17:2635, method 10: Wilson intervals of both rates combined with the phi correlation of
+the 2x2 table), which stays informative at 0 / 4096 where a bootstrap collapses to [0, 0].
 """
 
 from __future__ import annotations
@@ -40,10 +51,13 @@ import numpy as np
 __all__ = [
     "QUANTILES",
     "bootstrap_counts",
+    "bootstrap_stats",
     "describe",
     "divergence",
     "ecdf",
     "paired_bootstrap",
+    "paired_difference",
+    "paired_rate_difference",
     "quantile",
     "wilson",
 ]
@@ -112,20 +126,12 @@ def _rank(q: float, n: int) -> int:
     return max(1, math.ceil(q * n - 1e-9))
 
 
-def describe(v: np.ndarray, counts: np.ndarray | None, ci: float = 0.95) -> dict:
-    """``n``, ``mean``, ``median``, ``p95``, ``p99``, ``worst`` (the max) of ``v`` and, with
-    bootstrap ``counts`` (n, B), ``ci`` = ``{stat: [lo, hi]}`` for mean and the quantiles
-    (percentile bootstrap at level ``ci``). ``None`` for every statistic of an empty ``v``."""
+def bootstrap_stats(v: np.ndarray, counts: np.ndarray) -> dict[str, np.ndarray]:
+    """The mean and the :data:`QUANTILES` of every bootstrap resample of ``v`` (n,) given by
+    ``counts`` (n, B) (:func:`bootstrap_counts`): ``{stat: (B,)}``, computed without
+    materialising the resamples (module docstring)."""
     v = np.asarray(v, np.float64)
     n = v.size
-    if n == 0:
-        nothing = dict.fromkeys(["mean", *QUANTILES, "worst"])
-        return dict(n=0, **nothing, ci={k: None for k in ["mean", *QUANTILES]})
-    out = dict(n=n, mean=float(v.mean()))
-    out.update({k: float(quantile(v, q)) for k, q in QUANTILES.items()})
-    out["worst"] = float(v.max())
-    if counts is None:
-        return out
     boots = {"mean": v @ counts.astype(np.float64) / n}
     order = np.argsort(v, kind="stable")
     vs = v[order]
@@ -138,9 +144,98 @@ def describe(v: np.ndarray, counts: np.ndarray | None, ci: float = 0.95) -> dict
     for k, q in QUANTILES.items():
         # the first sorted seed whose cumulative count reaches the rank (cum is nondecreasing)
         boots[k] = vs[np.count_nonzero(cum < _rank(q, n), axis=0)]
+    return boots
+
+
+def _interval(b: np.ndarray, ci: float) -> list[float]:
     a = (1 - ci) / 2
-    out["ci"] = {k: [float(x) for x in np.quantile(b, [a, 1 - a])] for k, b in boots.items()}
+    return [float(x) for x in np.quantile(b, [a, 1 - a])]
+
+
+def describe(
+    v: np.ndarray, counts: np.ndarray | None, ci: float = 0.95, boots: dict | None = None
+) -> dict:
+    """``n``, ``mean``, ``median``, ``p95``, ``p99``, ``worst`` (the max) of ``v`` and, with
+    bootstrap ``counts`` (n, B), ``ci`` = ``{stat: [lo, hi]}`` for mean and the quantiles
+    (percentile bootstrap at level ``ci``). ``None`` for every statistic of an empty ``v``.
+    ``boots``: :func:`bootstrap_stats` of ``v`` and ``counts`` if already computed."""
+    v = np.asarray(v, np.float64)
+    n = v.size
+    if n == 0:
+        nothing = dict.fromkeys(["mean", *QUANTILES, "worst"])
+        return dict(n=0, **nothing, ci={k: None for k in ["mean", *QUANTILES]})
+    out = dict(n=n, mean=float(v.mean()))
+    out.update({k: float(quantile(v, q)) for k, q in QUANTILES.items()})
+    out["worst"] = float(v.max())
+    if counts is None:
+        return out
+    boots = bootstrap_stats(v, counts) if boots is None else boots
+    out["ci"] = {k: _interval(b, ci) for k, b in boots.items()}
     return out
+
+
+def paired_difference(
+    a: np.ndarray,
+    b: np.ndarray,
+    counts: np.ndarray | None,
+    ci: float = 0.95,
+    boots: tuple[dict, dict] | None = None,
+) -> dict:
+    """Set ``b`` against set ``a`` on the same seeds (``a[i]``, ``b[i]``: seed ``i``'s value
+    of each, (n,) both; lower is better).
+
+    Returns ``n``; ``diff[stat]`` = stat(b) - stat(a) for mean, the :data:`QUANTILES` and
+    ``worst``; ``rel_pct[stat]`` = 100 x that difference / stat(a) (``None`` where stat(a)
+    is 0); with ``counts`` (n, B), ``ci[stat]`` (mean and quantiles): the percentile
+    interval of the difference over paired resamples (resample ``j`` takes seed ``i``
+    ``counts[i, j]`` times in *both* sets); and ``win``: ``wins`` (seeds with b < a),
+    ``ties``, ``losses``, ``rate`` = (wins + ties / 2) / n and, with ``counts``, its
+    bootstrap interval ``ci``. ``boots``: :func:`bootstrap_stats` of ``a`` and ``b`` with
+    ``counts`` if already computed. Every statistic ``None`` for n = 0."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    n = a.size
+    names = ["mean", *QUANTILES, "worst"]
+    if n == 0:
+        return dict(n=0, diff=dict.fromkeys(names), rel_pct=dict.fromkeys(names), win=None)
+    da, db = describe(a, None), describe(b, None)
+    diff = {k: db[k] - da[k] for k in names}
+    rel = {k: (100 * diff[k] / da[k] if da[k] != 0 else None) for k in names}
+    better = np.where(b < a, 1.0, np.where(b == a, 0.5, 0.0))
+    wins, ties = int(np.sum(b < a)), int(np.sum(b == a))
+    win = dict(wins=wins, ties=ties, losses=n - wins - ties, rate=float(better.mean()))
+    out = dict(n=n, diff=diff, rel_pct=rel, win=win)
+    if counts is None:
+        return out
+    if boots is None:
+        boots = bootstrap_stats(a, counts), bootstrap_stats(b, counts)
+    ba, bb = boots
+    out["ci"] = {k: _interval(bb[k] - ba[k], ci) for k in ba}
+    win["ci"] = _interval(better @ counts.astype(np.float64) / n, ci)
+    return out
+
+
+def paired_rate_difference(da: np.ndarray, db: np.ndarray, ci: float = 0.95) -> dict:
+    """The divergence rate of set ``b`` minus that of set ``a`` on the same seeds (``da``,
+    ``db``: (n,) bool flags), with Newcombe's hybrid score interval for paired proportions
+    (method 10 of Newcombe 1998): ``diff``, ``ci``, and the 2x2 table ``both``,
+    ``only_a``, ``only_b``, ``neither``."""
+    da, db = np.asarray(da, bool), np.asarray(db, bool)
+    n = da.size
+    both, only_a = int(np.sum(da & db)), int(np.sum(da & ~db))
+    only_b, neither = int(np.sum(~da & db)), int(np.sum(~da & ~db))
+    z = NormalDist().inv_cdf(0.5 + ci / 2)
+    pa, pb = (both + only_a) / n, (both + only_b) / n
+    (la, lb), (ua, ub) = wilson(np.array([both + only_a, both + only_b]), np.array([n, n]), z)
+    margins = (both + only_a) * (only_b + neither) * (both + only_b) * (only_a + neither)
+    phi = (both * neither - only_a * only_b) / math.sqrt(margins) if margins else 0.0
+    # theta = pb - pa: its lower limit combines pb's lower and pa's upper distance
+    lo = math.sqrt(max((pb - lb) ** 2 - 2 * phi * (pb - lb) * (ua - pa) + (ua - pa) ** 2, 0))
+    hi = math.sqrt(max((ub - pb) ** 2 - 2 * phi * (ub - pb) * (pa - la) + (pa - la) ** 2, 0))
+    d = pb - pa
+    return dict(
+        n=n, diff=d, ci=[max(d - lo, -1.0), min(d + hi, 1.0)],
+        both=both, only_a=only_a, only_b=only_b, neither=neither,
+    )  # fmt: skip
 
 
 def divergence(diverged: np.ndarray, t_diverged: np.ndarray, ci: float = 0.95) -> dict:

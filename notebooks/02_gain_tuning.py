@@ -42,6 +42,7 @@ import numpy as np
 
 import jaxquad as jq
 import jaxquad.tune as jt
+from jaxquad.plotting import log_axis
 
 FAST = os.environ.get("JAXQUAD_FAST") == "1"
 
@@ -142,12 +143,9 @@ for name, cfg in configs.items():
 
 # %%
 def readable_scale(ax, values, which="y"):
-    """Log scale only where the finite positive values span a decade or more; otherwise
-    linear, so that every tick keeps its label."""
-    v = np.asarray(values, float)
-    v = v[np.isfinite(v) & (v > 0)]
-    if v.size and v.max() / v.min() >= 10:
-        getattr(ax, f"set_{which}scale")("log")
+    """Log scale only where the finite positive values span more than a decade, with
+    labelled ticks (``jaxquad.plotting.log_axis``); otherwise linear, every tick labelled."""
+    log_axis(ax, values, which)
 
 
 fig, axes = plt.subplots(2, 2, figsize=(12, 7.5))

@@ -37,11 +37,11 @@ import jax
 import matplotlib.pyplot as plt
 import numpy as np
 from IPython.display import display
-from matplotlib.ticker import NullFormatter
 
 import jaxquad as jq
 import jaxquad.sweep as js
 from jaxquad.plant import gust_signal
+from jaxquad.plotting import log_axis
 
 FAST = os.environ.get("JAXQUAD_FAST") == "1"
 T = 2.0 if FAST else 20.0  # s, rollout length
@@ -106,6 +106,10 @@ def position_rms(res, window=steady):
 def ecdf(ax, values, label):
     v = np.sort(values[np.isfinite(values)])
     ax.step(v, np.arange(1, len(v) + 1) / len(v), where="post", label=label)
+    shown.setdefault(ax, []).append(v)
+
+
+shown = {}  # the values of each axes, for its scale
 
 
 fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
@@ -117,8 +121,8 @@ for name, res in mc.items():
     ecdf(axes[2], res[f"chattering_u3@{steady}"][ok], f"{name.upper()} u3")
 labels = ["position RMS (mm)", "max |e_x| (mm)", "chattering index (N m / s)"]
 for ax, label in zip(axes, labels, strict=True):
-    ax.set_xscale("log")
-    ax.xaxis.set_minor_formatter(NullFormatter())
+    # log, with labelled ticks even where the values span less than a decade
+    log_axis(ax, np.concatenate(shown[ax]), "x", force=True)
     ax.set(xlabel=f"{label}, [{T / 2:g}, {T:g}] s", ylabel="fraction of seeds")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)

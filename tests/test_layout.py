@@ -4,7 +4,8 @@ to the jobs and the commands.
 
 * ``tune``, ``sweep`` and ``report`` never import each other;
 * nothing outside ``jaxquad/cli`` imports ``jaxquad.cli`` (the commands sit on top);
-* the lower floors (simulator, batch engine, configuration, jobs, statistics) import none
+* the lower floors (simulator, batch engine, configuration, jobs, statistics, tables,
+  plotting helpers) import none
   of ``tune``, ``sweep``, ``report``, ``cli``;
 * no circle of imports between modules (package ``__init__`` facades aside).
 """
@@ -16,7 +17,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1] / "jaxquad"
 UPPER = {"tune", "sweep", "report"}
-LOWER = {"plant", "fuzzy", "control", "sim", "numerics", "batch", "config", "jobs", "stats"}
+LOWER = {
+    "plant", "fuzzy", "control", "sim", "numerics", "batch", "config", "jobs", "stats", "tables",
+    "plotting",
+}  # fmt: skip
 
 
 def _module(path: Path) -> str:

@@ -30,6 +30,7 @@ PUBLIC = {
     "jaxquad.batch",
     "jaxquad.fuzzy",
     "jaxquad.plant",
+    "jaxquad.plotting",
     "jaxquad.report.figures",
     "jaxquad.report.paper",
     "jaxquad.sweep",

@@ -2,6 +2,10 @@
 configs) and, on a tiny report (8 seeds x 1 s, one compiled program per controller): the HTML
 parses, embeds its PNGs and shows the numbers of ``report.json``; a seed's numbers do not
 depend on the chunk size; ``kill -9`` + ``--resume`` gives the same report bit for bit.
+Two gain sets of PTCM in one report (``--gains table2 --gains tuned=FILE``): the table2
+lanes are the single-set report's bit for bit, the paired differences equal a NumPy
+recomputation from the per-seed Parquet files (which hold the CSVs' values), the page
+leads with the summary, and a resumed or reproduced run is the same report.
 
 Runs are subprocesses as users run them (:func:`helpers.cli_env`: optimised, one host device
 per core) sharing the suite's persistent JAX compilation cache (``JAXQUAD_TEST_JAX_CACHE``,
@@ -19,9 +23,12 @@ from html.parser import HTMLParser
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 from helpers import cli_env
 
+import jaxquad as jq
+from jaxquad.batch import read_csv
 from jaxquad.cli import main
 from jaxquad.report import html
 from jaxquad.tune.outputs import gains_toml
@@ -132,6 +139,64 @@ BAD_GAINS = {
 }
 
 
+CMTC_ONLY = gains_toml("cmtc", __import__("jaxquad").cmtc_gains())
+#: gain-set flags: {name: (argv with {good} / {cmtc} / {bad} files, expected text)}
+BAD_SETS = {
+    "--gains label syntax": (["--controller", "ptcm", "--gains", "my set={good}"], "--gains"),
+    "--gains duplicate labels": (
+        ["--controller", "ptcm", "--gains", "table2", "--gains", "table2"],
+        "already names",
+    ),
+    "--gains duplicate stems": (
+        ["--controller", "ptcm", "--gains", "{good}", "--gains", "t={good}", "--gains", "{good}"],
+        "label 'good' already",
+    ),
+    "--gains missing set file": (
+        ["--controller", "ptcm", "--gains", "table2", "--gains", "t=nowhere.toml"],
+        "--gains 't' file 'nowhere.toml': not found",
+    ),
+    "--gains file lacking the controller": (
+        ["--controller", "ptcm", "--gains", "table2", "--gains", "c={cmtc}"],
+        "no [ptcm] table",
+    ),
+    "--gains sets with --controller both": (
+        ["--controller", "both", "--gains", "table2", "--gains", "t={good}"],
+        "--controller",
+    ),
+    "--gains sets without --controller": (["--gains", "table2", "--gains", "t={good}"], "--gains"),
+    "--gains table2=FILE": (["--controller", "ptcm", "--gains", "table2={good}"], "'table2'"),
+    "--gains LABEL= without a file": (["--controller", "ptcm", "--gains", "t="], "no file"),
+    "--gains bad gain in a set": (
+        ["--controller", "ptcm", "--gains", "table2", "--gains", "t={bad}"],
+        "ptcm.N",
+    ),
+    "--gains label from a bad path": (
+        ["--controller", "ptcm", "--gains", "table2", "--gains", "{spaced}"],
+        "LABEL=PATH",
+    ),
+}
+BAD_SET_CONFIGS = {
+    "sets bad label": ('controllers = ["ptcm"]\n[[sets]]\nlabel = "a b"', "sets[0].label"),
+    "sets repeated label": (
+        'controllers = ["ptcm"]\n[[sets]]\nlabel = "a"\n[[sets]]\nlabel = "a"',
+        "sets[1].label",
+    ),
+    "sets with two controllers": ('[[sets]]\nlabel = "a"', "config field 'sets'"),
+    "sets missing gains file": (
+        'controllers = ["ptcm"]\n[[sets]]\nlabel = "a"\ngains = "nowhere.toml"',
+        "sets[0].gains file",
+    ),
+    "sets other controller's gains": (
+        'controllers = ["ptcm"]\n[[sets]]\nlabel = "a"\ncmtc = {alpha = [1, 1, 1, 1, 1, 1]}',
+        "sets[0].cmtc",
+    ),
+    "sets bad inline gain": (
+        'controllers = ["ptcm"]\n[[sets]]\nlabel = "a"\nptcm = {lam = [1, 2]}',
+        "sets[0]",
+    ),
+}
+
+
 def _bad(argv, field, out, capsys):
     assert main(["report", *map(str, argv), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
@@ -160,6 +225,59 @@ def test_bad_gains_file_exits_2_and_writes_nothing(name, tmp_path, capsys):
     (tmp_path / "gains.toml").write_text(text)
     _bad(["--gains", tmp_path / "gains.toml"], field, tmp_path / "out", capsys)
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name", list(BAD_SETS))
+def test_bad_gain_sets_exit_2_and_write_nothing(name, tmp_path, capsys):
+    argv, field = BAD_SETS[name]
+    (tmp_path / "good.toml").write_text(GOOD_GAINS)
+    (tmp_path / "cmtc.toml").write_text(CMTC_ONLY)
+    (tmp_path / "bad.toml").write_text(GOOD_GAINS.replace("N = [", "N = [7.0, "))
+    (tmp_path / "my run").mkdir()
+    (tmp_path / "my run" / "gains.toml").write_text(GOOD_GAINS)
+    files = {k: tmp_path / f"{k}.toml" for k in ("good", "cmtc", "bad")}
+    files["spaced"] = tmp_path / "my run" / "gains.toml"
+    _bad([a.format(**files) for a in argv], field, tmp_path / "out", capsys)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name", list(BAD_SET_CONFIGS))
+def test_bad_set_config_exits_2_and_writes_nothing(name, tmp_path, capsys):
+    text, field = BAD_SET_CONFIGS[name]
+    (tmp_path / "bad.toml").write_text(text + "\n")
+    _bad(["--config", tmp_path / "bad.toml"], field, tmp_path / "out", capsys)
+    assert not (tmp_path / "out").exists()
+
+
+def test_gain_set_flags_and_labels(tmp_path):
+    """Bare paths are labelled by their stem, a gains.toml by its folder; ``table2`` is the
+    base; the resolved config holds every set's full gains inline."""
+    from jaxquad.report.config import load_report_config, resolved_text
+    from jaxquad.report.sets import entries
+
+    (tmp_path / "tune_a").mkdir()
+    a = tmp_path / "tune_a" / "gains.toml"
+    a.write_text(gains_toml("ptcm", jq.ptcm_gains()._replace(lam=np.full(6, 7.0))))
+    b = tmp_path / "fast.toml"
+    b.write_text("[ptcm]\nlam = [9, 9, 9, 9, 9, 9]\n")  # a partial table: over the base
+    cfg, base = load_report_config(
+        None, {"controllers": ["ptcm"]}, ["table2", str(a), str(b), f"x={b}"]
+    )
+    assert [s.label for s in cfg.sets] == ["table2", "tune_a", "fast", "x"]
+    ents = entries(cfg, base)
+    assert [e.config.ptcm.lam for e in ents] == [base.ptcm.lam, [7.0] * 6, [9.0] * 6, [9.0] * 6]
+    assert ents[2].config.ptcm.gamma_f == base.ptcm.gamma_f
+    text = resolved_text(cfg, base)
+    assert text.count("[[sets]]") == 4 and str(b) not in text
+    again, base2 = load_report_config(_write(tmp_path / "r.toml", text))
+    assert resolved_text(again, base2) == text  # the resolved config reproduces itself
+    one, _ = load_report_config(None, {"controllers": ["ptcm"]}, str(a))  # one bare path: base
+    assert not one.sets and "[[sets]]" not in resolved_text(*load_report_config(None, None))
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
 
 
 def test_nonempty_out_needs_resume_or_force(tmp_path, capsys):
@@ -225,8 +343,8 @@ def test_tiny_report_html_embeds_pngs_and_shows_the_json(tiny):
     assert not page.external, page.external
     pngs = sorted(p.name for p in out.glob("*.png"))
     assert pngs == sorted(
-        ["ecdf_0-1.png", "ecdf_0.5-1.png", "envelope_position.png", "envelope_attitude.png",
-         "worst_ptcm.png", "worst_cmtc.png"]
+        ["ecdf_position.png", "ecdf_0-1.png", "ecdf_0.5-1.png", "paired_position.png",
+         "envelope_position.png", "envelope_attitude.png", "worst_ptcm.png", "worst_cmtc.png"]
     )  # fmt: skip
     assert len(page.imgs) == len(pngs)
     embedded = {base64.b64decode(src.split(",", 1)[1]) for src in page.imgs}
@@ -234,13 +352,14 @@ def test_tiny_report_html_embeds_pngs_and_shows_the_json(tiny):
     assert embedded == {(out / p).read_bytes() for p in pngs}
     assert all(b.startswith(b"\x89PNG\r\n\x1a\n") for b in embedded)
     text = " ".join(page.text)
-    for sec in ("controllers", "gains", "seeds", "scenario"):
+    for sec in ("sets", "compare", "gains", "seeds", "scenario"):
         for path, v in _numbers(rep[sec], sec):
             assert html.fmt(v) in text, (path, v)
     for k in ("jax", "numpy", "python", "jaxquad", "device"):
         assert str(rep["software"][k]) in text, k
-    assert set(rep["controllers"]) == {"ptcm", "cmtc"} and rep["dtype"] == "float32"
-    s = rep["controllers"]["ptcm"]
+    assert list(rep["sets"]) == ["ptcm", "cmtc"] and rep["dtype"] == "float32"
+    assert list(rep["compare"]) == ["cmtc"] and rep["compare"]["cmtc"]["baseline"] == "ptcm"
+    s = rep["sets"]["ptcm"]
     assert s["divergence"]["n"] == 8 and set(s["windows"]) == {"0-1", "0.5-1"}
     assert s["windows"]["0.5-1"]["rmse_x@0.5-1"]["n"] == 8 - s["divergence"]["diverged"]
     assert len(s["worst"]) == 2
@@ -261,7 +380,7 @@ def ptcm8(tmp_path_factory):
 
 def test_seed_numbers_do_not_depend_on_the_chunk_size(tiny, ptcm8):
     _, out = tiny
-    a, b = _stable(out)["controllers"]["ptcm"], _stable(ptcm8)["controllers"]["ptcm"]
+    a, b = _stable(out)["sets"]["ptcm"], _stable(ptcm8)["sets"]["ptcm"]
     assert a["windows"] == b["windows"] and a["divergence"] == b["divergence"]
     za = [np.load(out / "chunks" / f"chunk_0000{i}.npz") for i in (0, 1)]
     zb = np.load(ptcm8 / "chunks" / "chunk_00000.npz")
@@ -297,10 +416,12 @@ def test_kill_9_then_resume_is_bit_identical(tiny, tmp_path):
     # the same report as the uninterrupted run, worst-seed re-runs included
     assert _stable(killed) == _stable(ref)
     for c in ("ptcm", "cmtc"):
-        assert len(_stable(killed)["controllers"][c]["worst"]) == 2
+        assert len(_stable(killed)["sets"][c]["worst"]) == 2
     pngs = sorted(f.name for f in ref.glob("*.png"))
-    assert pngs == sorted(f.name for f in killed.glob("*.png")) and len(pngs) == 6
-    for name in pngs:
+    assert pngs == sorted(f.name for f in killed.glob("*.png")) and len(pngs) == 8
+    tables = sorted(f.name for f in ref.glob("seeds_*"))
+    assert tables == sorted(f.name for f in killed.glob("seeds_*")) and len(tables) == 4
+    for name in pngs + tables:
         assert (killed / name).read_bytes() == (ref / name).read_bytes(), name
     for f in (ref / "chunks").glob("*.npz"):
         assert (killed / "chunks" / f.name).read_bytes() == f.read_bytes(), f.name
@@ -343,3 +464,184 @@ def test_a_second_run_loads_its_programs_from_the_cli_cache(tmp_path):
     _ok(_report("--config", cfg, "--out", tmp_path / "b", env=env))
     assert sorted(f.name for f in cache.glob("*-cache")) == entries
     assert _stable(tmp_path / "a") == _stable(tmp_path / "b")
+
+
+# --- gain sets side by side ----------------------------------------------------------------
+
+SETS8 = PTCM8.replace("worst = 0", "worst = 2")
+
+
+@pytest.fixture(scope="module")
+def sets8(tmp_path_factory):
+    """PTCM, Table 2 and a "tuned" set (lambda x 1.3), one chunk of 8 seeds x 2 sets (16
+    lanes), the 2 worst seeds of each re-run (4 lanes)."""
+    root = tmp_path_factory.mktemp("sets8")
+    (root / "sets8.toml").write_text(SETS8)
+    g = jq.ptcm_gains()
+    (root / "tuned.toml").write_text(gains_toml("ptcm", g._replace(lam=np.asarray(g.lam) * 1.3)))
+    argv = ["--config", root / "sets8.toml", "--gains", "table2", "--gains"]
+    argv.append(f"tuned={root / 'tuned.toml'}")
+    _ok(_report(*argv, "--out", root / "out"))
+    return root, argv
+
+
+def test_gain_sets_share_the_seeds_and_the_single_set_numbers(sets8, ptcm8):
+    """The table2 lanes of the 2-set program are the single-set report's bit for bit (one
+    chunk of 8 seeds both): same seeds, same per-seed numbers, same summaries."""
+    out = sets8[0] / "out"
+    za, zb = (
+        np.load(out / "chunks" / "chunk_00000.npz"),
+        np.load(ptcm8 / "chunks" / "chunk_00000.npz"),
+    )
+    assert list(za["sets"]) == ["table2", "tuned"] and za["m_rmse"].shape[0] == 2
+    for k in ("m_rmse", "m_ms", "m_max_abs", "m_chattering", "m_effort", "m_diverged", "e"):
+        np.testing.assert_array_equal(za[k][0], zb[k], err_msg=k)
+        assert not np.array_equal(za[k][1], zb[k]) or k == "m_diverged", k
+    a, b = _stable(out)["sets"]["table2"], _stable(ptcm8)["sets"]["ptcm"]
+    assert a["windows"] == b["windows"] and a["divergence"] == b["divergence"]
+
+
+def _inv_cdf(v, q):
+    s = np.sort(v)
+    return s[max(1, int(np.ceil(q * s.size - 1e-9))) - 1]
+
+
+def test_paired_differences_equal_numpy_from_the_parquet(sets8):
+    """report.json's paired differences against a brute-force recomputation from the
+    per-seed Parquet files: the seeds healthy in both, the statistics' differences, their
+    percentile intervals over the explicit resamples (``default_rng(report.rng_seed)``),
+    the win rate; the Parquet files hold the CSVs' values and load_results the same."""
+    out = sets8[0] / "out"
+    rep = json.loads((out / "report.json").read_text())
+    t = {k: pq.read_table(out / f"seeds_{k}.parquet") for k in ("table2", "tuned")}
+    for k, table in t.items():  # the Parquet file holds the CSV's values (float32 run)
+        csv = read_csv(out / f"seeds_{k}.csv")
+        assert table.column_names == list(csv)
+        for c in csv:
+            got = table.column(c).to_numpy()
+            if csv[c].dtype.kind == "f":
+                assert got.dtype == np.float64, c
+                np.testing.assert_array_equal(got.astype(np.float32), csv[c].astype(np.float32), c)
+            else:
+                np.testing.assert_array_equal(got.astype(csv[c].dtype), csv[c], err_msg=c)
+    loaded = jq.load_results(out)
+    assert list(loaded) == ["table2", "tuned"] and loaded.kind == "report"
+    assert all(loaded[k].equals(t[k]) for k in t)
+    a, b = ({c: t[k].column(c).to_numpy() for c in t[k].column_names} for k in t)
+    np.testing.assert_array_equal(a["seed"], np.arange(8))
+    np.testing.assert_array_equal(a["seed"], b["seed"])
+    ok = ~a["diverged"] & ~b["diverged"]
+    B, level = 200, 0.95
+    cmp = rep["compare"]["tuned"]
+    assert cmp["n_common"] == ok.sum() and cmp["divergence"]["neither"] == ok.sum()
+    for col in ("rmse_pos@0.5-1", "chattering_u2@0.5-1", "rmse_x@0-1", "effort_u1@0-1"):
+        x, y = a[col][ok], b[col][ok]
+        got = cmp["windows"][col.split("@")[1]][col]
+        n = x.size
+        assert got["diff"]["mean"] == pytest.approx(y.mean() - x.mean(), rel=1e-12, abs=1e-15)
+        assert got["diff"]["p95"] == _inv_cdf(y, 0.95) - _inv_cdf(x, 0.95)
+        assert got["diff"]["worst"] == y.max() - x.max()
+        win = (np.sum(y < x) + 0.5 * np.sum(y == x)) / n
+        assert got["win"]["rate"] == pytest.approx(win)
+        boots = {"mean": [], "median": [], "p99": [], "win": []}
+        for row in np.random.default_rng(0).integers(0, n, size=(B, n)):
+            boots["mean"].append(y[row].mean() - x[row].mean())
+            boots["median"].append(_inv_cdf(y[row], 0.5) - _inv_cdf(x[row], 0.5))
+            boots["p99"].append(_inv_cdf(y[row], 0.99) - _inv_cdf(x[row], 0.99))
+            boots["win"].append(
+                np.mean(np.where(y[row] < x[row], 1, np.where(y[row] == x[row], 0.5, 0)))
+            )
+        q = [(1 - level) / 2, (1 + level) / 2]
+        for k in ("mean", "median", "p99"):
+            np.testing.assert_allclose(
+                got["ci"][k], np.quantile(boots[k], q), rtol=1e-9, err_msg=col
+            )
+        np.testing.assert_allclose(got["win"]["ci"], np.quantile(boots["win"], q), rtol=1e-12)
+        # the sets' own summaries: the same per-seed values
+        assert rep["sets"]["tuned"]["windows"][col.split("@")[1]][col]["mean"] == pytest.approx(
+            b[col][~b["diverged"]].mean(), rel=1e-12
+        )
+
+
+class _Outline(HTMLParser):
+    """The page's headings, images and <details> blocks, in document order."""
+
+    def __init__(self):
+        super().__init__()
+        self.events, self.depth, self.tag = [], 0, None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "details":
+            self.depth += 1
+        if tag in ("h2", "img", "table"):
+            self.events.append((tag, a.get("alt"), self.depth))
+        self.tag = tag
+
+    def handle_endtag(self, tag):
+        if tag == "details":
+            self.depth -= 1
+
+    def handle_data(self, data):
+        if self.tag == "h2" and data.strip():
+            self.events.append(("h2-text", data.strip(), self.depth))
+            self.tag = None
+
+
+def test_gain_set_page_leads_with_the_summary(sets8):
+    """Summary first (its table, then the ECDF of the position RMS), then the figures, then
+    every full table inside <details>; self-contained; every number of report.json's sets,
+    comparisons and gains on the page."""
+    out = sets8[0] / "out"
+    rep = json.loads((out / "report.json").read_text())
+    text_html = (out / "report.html").read_text()
+    outline = _Outline()
+    outline.feed(text_html)
+    heads = [e[1] for e in outline.events if e[0] == "h2-text"]
+    assert heads == ["Summary", "Figures", "Tables"]
+    ev = [e for e in outline.events if e[0] != "h2-text"]
+    assert ev[1] == ("table", None, 0) and ev[2] == ("img", "ecdf_position", 0)  # summary
+    after = ev[ev.index(("h2", None, 0), 3) :]  # from the "Tables" heading on
+    tables_part = [e for e in after if e[0] == "table"]
+    assert tables_part and all(d >= 1 for _, _, d in tables_part)  # all folded
+    assert text_html.count("<details>") == 4 + len(rep["scenario"]["windows"])
+    page = _Page()
+    page.feed(text_html)
+    assert not page.external, page.external
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    assert pngs == sorted(
+        ["ecdf_position.png", "ecdf_0-1.png", "ecdf_0.5-1.png", "paired_position.png",
+         "envelope_position.png", "envelope_attitude.png", "worst_table2.png", "worst_tuned.png"]
+    )  # fmt: skip
+    embedded = {base64.b64decode(src.split(",", 1)[1]) for src in page.imgs}
+    assert embedded == {(out / p).read_bytes() for p in pngs}
+    text = " ".join(page.text)
+    for sec in ("sets", "compare", "gains"):
+        for path, v in _numbers(rep[sec], sec):
+            assert html.fmt(v) in text, (path, v)
+    assert list(rep["sets"]) == ["table2", "tuned"] and rep["headline"]["window"] == "0.5-1"
+    assert rep["gains"]["tuned"]["lam"] == pytest.approx(np.asarray(jq.ptcm_gains().lam) * 1.3)
+    assert (out / "config.toml").read_text().count("[[sets]]") == 2
+
+
+def test_gain_set_resume_and_reproduce_are_bit_identical(sets8, tmp_path):
+    """A copy with its chunk and outputs gone (but config.toml): ``--resume`` reruns the
+    chunk and writes the same files; ``--config DIR/config.toml`` (the sets inline)
+    reproduces the report."""
+    import shutil
+
+    root, argv = sets8
+    ref = root / "out"
+    resumed = tmp_path / "resumed"
+    resumed.mkdir()
+    shutil.copy(ref / "config.toml", resumed / "config.toml")
+    _ok(_report(*argv, "--out", resumed, "--resume"))
+    assert _stable(resumed) == _stable(ref)
+    files = sorted(f.name for f in ref.iterdir() if f.suffix in (".png", ".csv", ".parquet"))
+    assert len(files) == 8 + 4
+    for name in [*files, "chunks/chunk_00000.npz"]:
+        assert (resumed / name).read_bytes() == (ref / name).read_bytes(), name
+    again = tmp_path / "again"
+    _ok(_report("--config", ref / "config.toml", "--out", again))
+    assert (again / "config.toml").read_text() == (ref / "config.toml").read_text()
+    assert _stable(again) == _stable(ref)

@@ -168,6 +168,130 @@ def test_paired_bootstrap_one_nonfinite_resample_is_enough():
     assert bad == 1 and all(math.isnan(c) for c in interval)
 
 
+# --- two sets on the same seeds ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n", [41, 300])
+def test_paired_difference_matches_explicit_resamples(n):
+    """Every interval of :func:`stats.paired_difference` against a loop over the explicit
+    resamples (``default_rng(seed).integers(0, n, (B, n))``, the rows of
+    :func:`stats.bootstrap_counts`): the same seeds of both sets in each resample, the
+    statistic of each set sorted by hand, the difference, numpy's percentile. The win rate
+    and the point differences by counting."""
+    gen = np.random.default_rng(7)
+    a = np.round(gen.lognormal(size=n), 2)
+    b = np.round(a * gen.lognormal(-0.2, 0.3, size=n), 2)  # paired: b follows a
+    b[:3] = a[:3]  # ties
+    B, level, seed = 250, 0.9, 13
+    got = stats.paired_difference(a, b, stats.bootstrap_counts(n, B, seed), level)
+
+    def inv_cdf(v, q):  # the smallest sorted value whose rank reaches ceil(q n)
+        s = sorted(v)
+        return s[max(1, math.ceil(q * len(s) - 1e-9)) - 1]
+
+    boots = {k: [] for k in ("mean", "median", "p95", "p99")}
+    wins = []
+    for row in np.random.default_rng(seed).integers(0, n, size=(B, n)):
+        ra, rb = [float(a[i]) for i in row], [float(b[i]) for i in row]
+        boots["mean"].append(sum(rb) / n - sum(ra) / n)
+        for k, q in stats.QUANTILES.items():
+            boots[k].append(inv_cdf(rb, q) - inv_cdf(ra, q))
+        pairs = zip(ra, rb, strict=True)
+        wins.append(sum(1.0 if y < x else 0.5 if y == x else 0.0 for x, y in pairs) / n)
+    lo, hi = (1 - level) / 2, (1 + level) / 2
+    for k, v in boots.items():
+        assert got["ci"][k] == pytest.approx(
+            [_percentile(v, lo), _percentile(v, hi)], rel=1e-9, abs=1e-12
+        ), k
+    assert got["win"]["ci"] == pytest.approx([_percentile(wins, lo), _percentile(wins, hi)])
+    assert got["diff"]["mean"] == pytest.approx(b.mean() - a.mean(), rel=1e-12)
+    assert got["diff"]["p95"] == inv_cdf(b, 0.95) - inv_cdf(a, 0.95)
+    assert got["diff"]["worst"] == b.max() - a.max()
+    assert got["rel_pct"]["median"] == pytest.approx(
+        100 * (inv_cdf(b, 0.5) - inv_cdf(a, 0.5)) / inv_cdf(a, 0.5)
+    )
+    w = got["win"]
+    assert (w["wins"], w["ties"], w["losses"]) == (
+        int((b < a).sum()),
+        int((b == a).sum()),
+        int((b > a).sum()),
+    )
+    assert w["rate"] == pytest.approx((w["wins"] + w["ties"] / 2) / n)
+    # the paired interval is far narrower than the marginal ones suggest
+    ca = stats.describe(a, stats.bootstrap_counts(n, B, seed), level)["ci"]["mean"]
+    assert got["ci"]["mean"][1] - got["ci"]["mean"][0] < 0.8 * (ca[1] - ca[0])
+    empty = stats.paired_difference(np.array([]), np.array([]), None)
+    assert empty["n"] == 0 and empty["diff"]["mean"] is None and empty["win"] is None
+
+
+def test_paired_difference_reuses_the_sets_resamples():
+    """With the bootstrap statistics of both sets given, the same numbers as without."""
+    gen = np.random.default_rng(2)
+    a, b = gen.lognormal(size=64), gen.lognormal(size=64)
+    counts = stats.bootstrap_counts(64, 120, 5)
+    boots = (stats.bootstrap_stats(a, counts), stats.bootstrap_stats(b, counts))
+    assert stats.paired_difference(a, b, counts, boots=boots) == stats.paired_difference(
+        a, b, counts
+    )
+    assert stats.describe(a, counts, boots=boots[0]) == stats.describe(a, counts)
+
+
+def _newcombe_unpaired(k1, k2, n, z=Z95):
+    """Newcombe's hybrid score interval for p2 - p1 from the two Wilson intervals, by hand
+    (no correlation: phi = 0)."""
+    (l1, l2), (u1, u2) = stats.wilson(np.array([k1, k2]), np.array([n, n]), z)
+    p1, p2 = k1 / n, k2 / n
+    d = p2 - p1
+    return [d - math.hypot(p2 - l2, u1 - p1), d + math.hypot(u2 - p2, p1 - l1)]
+
+
+def test_paired_rate_difference_table_and_uncorrelated_case():
+    da = np.zeros(200, bool)
+    db = np.zeros(200, bool)
+    da[:10] = True  # a diverged on 10, b on 5 of those and 5 others, ad = bc: phi = 0
+    db[5:10] = db[10:15] = True
+    r = stats.paired_rate_difference(da, db)
+    assert (r["both"], r["only_a"], r["only_b"], r["neither"]) == (5, 5, 5, 185)
+    assert r["diff"] == 0.0
+    # phi = (5 * 185 - 25) / sqrt(10 * 190 * 10 * 190) != 0 here: a correlated table
+    phi = (5 * 185 - 25) / math.sqrt(10 * 190 * 10 * 190)
+    (l1, l2), (u1, u2) = stats.wilson(np.array([10, 10]), np.array([200, 200]))
+    p = 10 / 200
+    w = math.sqrt((p - l1) ** 2 - 2 * phi * (p - l1) * (u1 - p) + (u1 - p) ** 2)
+    assert r["ci"] == pytest.approx([-w, w], rel=1e-12)
+    # a table with ad = bc (phi = 0): the unpaired hybrid score interval
+    da, db = np.zeros(100, bool), np.zeros(100, bool)
+    da[:20] = db[:4] = db[20:36] = True  # both 4, only a 16, only b 16, neither 64
+    r = stats.paired_rate_difference(da, db)
+    assert (r["both"], r["only_a"], r["only_b"], r["neither"]) == (4, 16, 16, 64)
+    assert r["ci"] == pytest.approx(_newcombe_unpaired(20, 20, 100), rel=1e-12)
+    # no divergence at all: a two-sided interval around 0 (a bootstrap would give [0, 0])
+    r = stats.paired_rate_difference(np.zeros(4096, bool), np.zeros(4096, bool))
+    lo, hi = r["ci"]
+    assert r["diff"] == 0 and lo < 0 < hi and hi == pytest.approx(-lo)
+    assert hi == pytest.approx(Z95**2 / (4096 + Z95**2), rel=1e-12)
+
+
+def test_paired_rate_difference_covers():
+    """Coverage of the 95 % interval on correlated paired flags (p_a = 0.06, p_b = 0.10,
+    400 seeds, 1500 replicates): within 2.5 points of 95 %; each side misses 1-5 %."""
+    rng = np.random.default_rng(0)
+    n, reps = 400, 1500
+    u = rng.random((reps, n))
+    v = rng.random((reps, n))
+    da = u < 0.06
+    db = np.where(rng.random((reps, n)) < 0.7, u < 0.10, v < 0.10)  # correlated with a
+    truth = 0.10 - 0.06
+    low = high = 0
+    for i in range(reps):
+        lo, hi = stats.paired_rate_difference(da[i], db[i])["ci"]
+        low += truth < lo
+        high += truth > hi
+    cover = 1 - (low + high) / reps
+    assert abs(cover - 0.95) < 0.025, (cover, low, high)
+    assert 0.005 < low / reps < 0.05 and 0.005 < high / reps < 0.05
+
+
 # --- quantile and ECDF ---------------------------------------------------------------------
 
 

@@ -18,6 +18,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 from helpers import cli_env
 
@@ -246,6 +247,20 @@ def test_smoke_outputs(reference):
     m = res["rmse_x@0.05-0.1"].reshape(6, 2)
     np.testing.assert_allclose(summ["rmse_x@0.05-0.1:mean"], m.mean(1), rtol=1e-7)
     assert cfg.chunk == 2
+    # results.parquet: the CSV's columns and values, typed (a float32 run: its float32)
+    table = pq.read_table(reference / "results.parquet")
+    assert table.column_names == list(res)
+    for c, v in res.items():
+        got = table.column(c).to_numpy()
+        if v.dtype.kind == "f":
+            assert got.dtype == np.float64, c
+            np.testing.assert_array_equal(got.astype(np.float32), v.astype(np.float32), c)
+        else:
+            assert got.dtype == v.dtype or v.dtype.kind == "U", c
+            np.testing.assert_array_equal(got.astype(v.dtype), v, err_msg=c)
+    loaded = jq.load_results(reference)
+    assert loaded.kind == "sweep" and list(loaded) == ["results"]
+    assert loaded["results"].equals(table)
 
 
 def test_library_sweep_equals_the_command(reference, tmp_path):
@@ -268,7 +283,7 @@ assert mem.figure.axes and mem.space.shape == (3, 2) and len(mem.summary) == 6
 """
     p = subprocess.run([sys.executable, "-c", code], env=cli_env(), cwd=ROOT, capture_output=True)
     assert p.returncode == 0, p.stderr.decode()[-3000:]
-    for f in ("results.csv", "summary.csv", "config.toml"):
+    for f in ("results.csv", "results.parquet", "summary.csv", "config.toml"):
         assert (out / f).read_bytes() == (reference / f).read_bytes(), f
     assert (out / "heatmap.png").stat().st_size > 0
     cfg, base = load_sweep_config(SMOKE)
@@ -299,7 +314,7 @@ def test_kill_9_then_resume_is_bit_identical(reference, tmp_path):
     assert 1 <= len(done) < 3 and not (out / "results.csv").exists()
     before = {f.name: (f.stat().st_mtime_ns, f.read_bytes()) for f in done}
     _ok(_sweep(SMOKE, "--out", out, "--resume", stdout=subprocess.PIPE, stderr=subprocess.PIPE))
-    for f in ("results.csv", "summary.csv"):
+    for f in ("results.csv", "results.parquet", "summary.csv"):
         assert (out / f).read_bytes() == (reference / f).read_bytes(), f
     # resumed, not restarted: the chunks on disk were not written again, the rest were run
     after = {f.name: (f.stat().st_mtime_ns, f.read_bytes()) for f in done}
@@ -324,7 +339,7 @@ def test_shards_merge_to_the_unsharded_table(reference, tmp_path, capsys):
     assert "missing" in capsys.readouterr().err and not (tmp_path / "partial").exists()
     merged = tmp_path / "merged"
     assert main(["merge", *map(str, dirs), "--out", str(merged)]) == 0
-    for f in ("results.csv", "summary.csv"):
+    for f in ("results.csv", "results.parquet", "summary.csv"):
         assert (merged / f).read_bytes() == (reference / f).read_bytes(), f
     assert (merged / "heatmap.png").exists()
 

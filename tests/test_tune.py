@@ -111,6 +111,34 @@ def test_smoke_run_through_the_cli(smoke_run):
     assert main(["tune", str(SMOKE), "--out", str(out)]) == 2  # non-empty --out
 
 
+def test_parquet_tables_hold_the_csv_values(smoke_run):
+    """history / validation / heldout_seeds as Parquet beside their CSVs, through
+    ``jq.load_results``: same columns in the same order, integers int64 and exact, the 0/1
+    flags bool (history's ``feasible`` and validation's ``diverged`` are counts), labels
+    text, every other number the CSV's float64 value exactly (the CSV writes shortest
+    round-trip reprs)."""
+    import pyarrow as pa
+
+    out, _ = smoke_run
+    flags = {"validation": ("feasible", "picked"), "heldout_seeds": ("diverged",)}
+    res = jq.load_results(out)
+    assert res.kind == "tune" and list(res) == ["history", "validation", "heldout_seeds"]
+    for name, t in res.items():
+        rows = list(csv.DictReader(open(out / f"{name}.csv")))
+        assert t.column_names == list(rows[0]) and t.num_rows == len(rows), name
+        for c in t.column_names:
+            col, text = t.column(c), [r[c] for r in rows]
+            if c in flags.get(name, ()):
+                assert col.type == pa.bool_() and col.to_pylist() == [v == "1" for v in text]
+            elif c in ("set", "source", "fails"):
+                assert col.type == pa.string() and col.to_pylist() == text, (name, c)
+            elif pa.types.is_integer(col.type):
+                assert col.to_pylist() == [int(v) for v in text], (name, c)
+            else:
+                assert col.type == pa.float64(), (name, c)
+                np.testing.assert_array_equal(col.to_numpy(), np.array(text, float), (name, c))
+
+
 def test_resume_after_kill_is_bit_identical(smoke_run, tmp_path):
     """Killed (``kill -9``) after its checkpoint of generation 4 or 6, then ``--resume``: the
     same files as the uninterrupted run, bit for bit, and the resumed run started at the
@@ -137,7 +165,10 @@ def test_resume_after_kill_is_bit_identical(smoke_run, tmp_path):
     assert killed_at in (4, 6)
     assert not (out / "gains.toml").exists()
     assert _tune(SMOKE, "--out", out, "--resume").wait(timeout=600) == 0
-    for f in ("gains.toml", "history.csv", "validation.csv", "heldout.json", "heldout_seeds.csv"):
+    for f in (
+        "gains.toml", "history.csv", "validation.csv", "heldout.json", "heldout_seeds.csv",
+        "history.parquet", "validation.parquet", "heldout_seeds.parquet",
+    ):  # fmt: skip
         assert (out / f).read_bytes() == (ref / f).read_bytes(), f
     study = json.loads((out / "study.json").read_text())
     assert study["resumed_from"] == killed_at
@@ -504,8 +535,9 @@ def _injected(length=0.5):
 def test_injected_point_is_the_natural_gradient_step_of_the_asked_length():
     """After a generation with a gradient, the next population's first set is CMA-ES's
     mean plus -C grad scaled to 0.5 sqrt(n) in C's Mahalanobis norm, C = sigma^2
-    diag(variances sigma_vec^2) (separable CMA-ES keeps its diagonal in sigma_vec): checked by hand from pycma's sigma and variances, against the exact
-    gradient of the problem at the mean the gradient was asked at."""
+    diag(variances sigma_vec^2) (separable CMA-ES keeps its diagonal in sigma_vec):
+    checked by hand from pycma's sigma and variances, against the exact gradient of the
+    problem at the mean the gradient was asked at."""
     import warnings
 
     with warnings.catch_warnings():

@@ -49,6 +49,12 @@ REFERENCES = {
                    [-2, 2, 2, 0.5], [-2, 0, 1.5, 0], [0, -1, 1, 0], [0, 0, 1, 0]],
         "speed": 0.5,
     },  # minimum jerk: 9 segments of degree 5
+    # reference families: a mission per run, drawn from its seed (per-run tables)
+    "helix_family": {"kind": "helix", "family": True, "radius": [1.5, 2.5]},
+    "lemniscate_family": {"kind": "lemniscate", "family": True, "z0": 1.0, "a": [1.5, 2.5],
+                          "b": [1.5, 2.5], "period": [30.0, 50.0]},  # 2 harmonics
+    "waypoints_family": {"kind": "waypoints", "family": True, "n_points": 5,
+                         "speed": 0.5},  # rest-to-rest legs: 9 segments of degree 5
 }  # fmt: skip
 
 

@@ -12,7 +12,7 @@ from jaxquad.jobs.files import atomic_write
 __all__ = ["Table", "read_csv"]
 
 _INT_COLUMNS = ("seed", "gain_index", "n_runs", "n_diverged", "point", "n_seeds")
-_STR_COLUMNS = ("controller",)
+_STR_COLUMNS = ("controller", "set")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -56,7 +56,7 @@ class Table:
 def read_csv(path) -> dict[str, np.ndarray]:
     """Read a table written by :meth:`Table.to_csv`: float64 columns, except int64 for
     ``seed``, ``gain_index``, ``n_runs``, ``n_diverged``, ``point``, ``n_seeds``, bool for
-    ``diverged`` and str for ``controller``."""
+    ``diverged`` and str for ``controller`` and ``set``."""
     with open(path, newline="") as f:
         header, *body = list(csv.reader(f))
     cols = zip(*body, strict=True) if body else [()] * len(header)

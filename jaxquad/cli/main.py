@@ -45,12 +45,18 @@ def _check_out_dir(path: str) -> Path:
 
 
 def _simulate(args) -> int:
-    from jaxquad.config import load_config
+    from jaxquad.config import ConfigError, load_config
+    from jaxquad.config.reference import is_family
     from jaxquad.report.paper import CONTROLLERS, metrics_json, simulate, window_name, write_outputs
 
     cfg = load_config(
         args.config, {"sim.duration": args.duration, "sim.dt": args.dt, "sim.dtype": args.dtype}
     )
+    if is_family(cfg.reference):
+        raise ConfigError(
+            "config field 'reference.family': jaxquad simulate runs one mission; a family "
+            "draws one per seed (jaxquad sweep or report, or jaxquad.evaluate)"
+        )
     out = _check_out_dir(args.out)
     env.enable_x64(cfg.sim.dtype)  # the precision step (float64 by default), before any array
     names = CONTROLLERS if args.controller == "both" else (args.controller,)

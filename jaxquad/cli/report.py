@@ -1,6 +1,12 @@
-"""``jaxquad report [--config FILE.toml] [--gains FILE] [--controller ptcm|cmtc|both]
-[--seeds N] [--duration T] [--dtype float32|float64] [--chunk N] --out DIR
-[--resume|--force]``: parse, validate, run the Monte Carlo, write the report.
+"""``jaxquad report [--config FILE.toml] [--gains FILE | --gains [LABEL=]FILE|table2 ...]
+[--controller ptcm|cmtc|both] [--seeds N] [--duration T] [--dtype float32|float64]
+[--chunk N] --out DIR [--resume|--force]``: parse, validate, run the Monte Carlo, write the
+report.
+
+``--gains`` once with a bare path merges that tuner ``gains.toml`` into the base (every
+controller). Repeated (or once as ``LABEL=FILE`` or ``table2``), it names the gain sets of
+one controller compared side by side on the same seeds, the first the baseline:
+``--controller ptcm --gains table2 --gains tuned=out/tune/gains.toml``.
 
 Bad input (flags, config, ``--gains`` file, a non-empty DIR without ``--resume`` /
 ``--force``) exits 2 before anything is written. On CPU the command runs one XLA host
@@ -21,7 +27,13 @@ __all__ = ["add_parser", "run"]
 def add_parser(subparsers):
     r = subparsers.add_parser("report", help="Monte Carlo robustness report (HTML + JSON + PNG)")
     r.add_argument("--config", help="report TOML or simulate TOML (docs/reports.md)")
-    r.add_argument("--gains", help="a tuner gains.toml ([ptcm] / [cmtc] gains)")
+    r.add_argument(
+        "--gains",
+        action="append",
+        metavar="[LABEL=]FILE|table2",
+        help="a tuner gains.toml merged into the base; repeated (or LABEL=FILE, table2: the "
+        "base gains), the gain sets of one controller compared side by side",
+    )
     from jaxquad.control import registry
 
     choices = [*registry.CONTROLLERS, "both"]
@@ -79,8 +91,11 @@ def run(args) -> int:
 
     study.prepare(out, text, args.force)
     n = cfg.seeds.count
+    what = "+".join(cfg.controllers)
+    if cfg.sets:
+        what += f" gain sets {' vs '.join(x.label for x in cfg.sets)}"
     print(
-        f"report {'+'.join(cfg.controllers)}: {n} seeds x {cfg.sim.duration:g} s at dt = "
+        f"report {what}: {n} seeds x {cfg.sim.duration:g} s at dt = "
         f"{cfg.sim.dt:g} s ({cfg.sim.dtype}), chunks of {min(cfg.chunk, n)} seeds on "
         f"{len(jax.devices())} {jax.devices()[0].platform} device(s)",
         flush=True,

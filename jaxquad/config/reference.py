@@ -9,6 +9,12 @@ other kind, to the reference's own X_d(0) plus the paper's initial offset
 (:data:`START_OFFSET`) with the reference's rates (:func:`initial_state`), so each mission
 starts as far off its reference as Section 5 does. Every segment of a path lasts at least
 ``sim.dt`` (:func:`check_step`).
+
+``family = true`` makes the table a family of missions
+(:class:`~jaxquad.plant.references.ReferenceFamily`) of the kinds helix, hover, circle,
+lemniscate or waypoints (random points in a box): every number may then be a ``[low,
+high]`` range, drawn ``U(low, high)`` per seed; without ``x0`` each run starts at its
+drawn mission's X_d(0) + :data:`START_OFFSET` with its rates.
 """
 
 from __future__ import annotations
@@ -33,8 +39,8 @@ from jaxquad.plant import references as refs
 from jaxquad.plant.reference import INITIAL_X
 
 __all__ = [
-    "ReferenceSection", "KINDS", "START_OFFSET", "build", "check_kind", "check_step",
-    "initial_state",
+    "ReferenceSection", "KINDS", "FAMILY_KINDS", "START_OFFSET", "build", "check_kind",
+    "check_step", "initial_state", "is_family", "numeric_keys",
 ]  # fmt: skip
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -44,6 +50,10 @@ Vec6 = Annotated[list[Finite], Field(min_length=6, max_length=6)]
 Point = Annotated[list[Finite], Field(min_length=4, max_length=4)]  # [x, y, z, psi]
 Points = Annotated[list[Point], Field(min_length=2)]
 XY = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+Range = Annotated[list[Finite], Field(min_length=2, max_length=2)]  # [low, high]
+Value = Finite | Range  # a family's parameter: fixed, or drawn U(low, high) per seed
+XYValue = Annotated[list[Value], Field(min_length=2, max_length=2)]
+SPECS = refs.family.SPECS
 
 START_OFFSET = refs.START_OFFSET
 
@@ -60,6 +70,7 @@ def _increasing(name: str, times: list[float]) -> None:
 
 class _Kind(BaseModel):
     model_config = ConfigDict(extra="forbid")
+    family: Literal[False] = Field(False, exclude=True)  # dumped only by the families
     x0: Vec6 | None = None  # None: X_d(0) + START_OFFSET
 
 
@@ -195,6 +206,121 @@ class FileSection(_Kind):
         return self
 
 
+def _pair(v) -> tuple[float, float]:
+    return (float(v[0]), float(v[1])) if isinstance(v, list) else (float(v), float(v))
+
+
+class _Family(_Kind):
+    """A family of missions (``family = true``): every number fixed or a ``[low, high]``
+    range drawn per seed (:mod:`jaxquad.plant.references.family`)."""
+
+    family: Literal[True]
+
+    def ranges(self) -> dict[str, tuple[float, float]]:
+        """{parameter of :data:`SPECS`: (low, high)} (``center`` -> center_x, center_y)."""
+        out = {}
+        for name in SPECS[self.kind]:
+            if name in ("center_x", "center_y"):
+                out[name] = _pair(self.center[name == "center_y"])
+            else:
+                out[name] = _pair(getattr(self, name))
+        return out
+
+    @model_validator(mode="after")
+    def _check(self):
+        try:
+            refs.family.check_ranges(self.kind, self.ranges(), getattr(self, "n_points", 0))
+        except refs.family.FamilyError as err:
+            raise _error(_field_name(err.field), err.msg) from None
+        return self
+
+
+def _field_name(name: str) -> str:
+    return {"center_x": "center[0]", "center_y": "center[1]"}.get(name, name)
+
+
+def _spec(kind, name):
+    v = SPECS[kind][name]
+    return list(v) if isinstance(v, tuple) else v
+
+
+class HelixFamily(_Family):
+    """Helices ``z = z0 + climb t``, ``x, y = radius (cos, sin)(omega t)``, drawn per seed."""
+
+    kind: Literal["helix"] = "helix"
+    z0: Value = _spec("helix", "z0")
+    climb: Value = _spec("helix", "climb")
+    radius: Value = _spec("helix", "radius")
+    omega: Value = _spec("helix", "omega")
+    psi: Value = _spec("helix", "psi")
+
+
+class HoverFamily(_Family):
+    """Hover points drawn per seed."""
+
+    kind: Literal["hover"]
+    x: Value = _spec("hover", "x")
+    y: Value = _spec("hover", "y")
+    z: Value = _spec("hover", "z")
+    psi: Value = _spec("hover", "psi")
+
+
+class CircleFamily(_Family):
+    """Circles / helices with yaw rate drawn per seed (``clockwise`` fixed)."""
+
+    kind: Literal["circle"]
+    center: XYValue = [0.0, 0.0]
+    radius: Value = _spec("circle", "radius")
+    period: Value = _spec("circle", "period")
+    z0: Value = _spec("circle", "z0")
+    climb: Value = _spec("circle", "climb")
+    psi: Value = _spec("circle", "psi")
+    yaw_rate: Value = _spec("circle", "yaw_rate")
+    phase: Value = _spec("circle", "phase")
+    clockwise: bool = False
+
+
+class LemniscateFamily(_Family):
+    """Figure-eights drawn per seed."""
+
+    kind: Literal["lemniscate"]
+    center: XYValue = [0.0, 0.0]
+    a: Value = _spec("lemniscate", "a")
+    b: Value = _spec("lemniscate", "b")
+    period: Value = _spec("lemniscate", "period")
+    z0: Value = _spec("lemniscate", "z0")
+    climb: Value = _spec("lemniscate", "climb")
+    psi: Value = _spec("lemniscate", "psi")
+    yaw_rate: Value = _spec("lemniscate", "yaw_rate")
+
+
+class WaypointsFamily(_Family):
+    """``n_points`` waypoints drawn in the box ``x, y, z, psi``, joined by minimum-jerk
+    rest-to-rest legs within the limits ``speed`` (m/s), ``accel`` (m/s^2) and
+    ``yaw_rate`` (rad/s), each leg at least ``min_leg`` s."""
+
+    kind: Literal["waypoints"]
+    n_points: Annotated[int, Field(ge=2, le=64)] = 4
+    x: Value = _spec("waypoints", "x")
+    y: Value = _spec("waypoints", "y")
+    z: Value = _spec("waypoints", "z")
+    psi: Value = _spec("waypoints", "psi")
+    speed: Value = _spec("waypoints", "speed")
+    accel: Value = _spec("waypoints", "accel")
+    yaw_rate: Value = _spec("waypoints", "yaw_rate")
+    min_leg: Value = _spec("waypoints", "min_leg")
+
+
+_FAMILIES = {
+    "helix": HelixFamily,
+    "hover": HoverFamily,
+    "circle": CircleFamily,
+    "lemniscate": LemniscateFamily,
+    "waypoints": WaypointsFamily,
+}
+#: the kinds with a family (``family = true``)
+FAMILY_KINDS = tuple(_FAMILIES)
+
 _MODELS = {
     "helix": HelixSection,
     "hover": HoverSection,
@@ -212,19 +338,35 @@ def _kind(v):
     return v.get("kind", "helix") if isinstance(v, dict) else getattr(v, "kind", "helix")
 
 
+def _is_family(v):
+    return v.get("family", False) if isinstance(v, dict) else getattr(v, "family", False)
+
+
 def check_kind(v):
-    """``v`` unchanged if its ``kind`` is known (a before-validator of the schema's
-    ``reference`` field), else the error naming the field and the kinds."""
+    """``v`` unchanged if its ``kind`` is known and, with ``family = true``, has a family
+    (a before-validator of the schema's ``reference`` field), else the error naming the
+    field and the kinds."""
     kind = _kind(v)
     if not isinstance(kind, str) or kind not in _MODELS:
         raise _error("kind", f"must be one of {', '.join(KINDS)}; got {kind!r}")
+    fam = _is_family(v)
+    if not isinstance(fam, bool):
+        raise _error("family", f"must be true or false; got {fam!r}")
+    if fam and kind not in _FAMILIES:
+        raise _error("family", f"no family of kind {kind!r} (families: {', '.join(FAMILY_KINDS)})")
+    if not fam and isinstance(v, dict) and kind in _FAMILIES:
+        for key, val in v.items():
+            if key in SPECS[kind] and isinstance(val, list):
+                raise _error(key, "a [low, high] range needs family = true (a mission per seed)")
     return v
 
 
 def _tag(v) -> str | None:
     """The model of a ``[reference]`` table, tagged by class name (which the schema's error
     messages leave out of the field path)."""
-    model = _MODELS.get(_kind(v)) if isinstance(_kind(v), str) else None
+    kind, fam = _kind(v), _is_family(v)
+    models = _FAMILIES if fam is True else _MODELS
+    model = models.get(kind) if isinstance(kind, str) else None
     return None if model is None else model.__name__
 
 
@@ -235,9 +377,33 @@ ReferenceSection = Annotated[
     | Annotated[CircleSection, Tag("CircleSection")]
     | Annotated[LemniscateSection, Tag("LemniscateSection")]
     | Annotated[WaypointsSection, Tag("WaypointsSection")]
-    | Annotated[FileSection, Tag("FileSection")],
+    | Annotated[FileSection, Tag("FileSection")]
+    | Annotated[HelixFamily, Tag("HelixFamily")]
+    | Annotated[HoverFamily, Tag("HoverFamily")]
+    | Annotated[CircleFamily, Tag("CircleFamily")]
+    | Annotated[LemniscateFamily, Tag("LemniscateFamily")]
+    | Annotated[WaypointsFamily, Tag("WaypointsFamily")],
     Discriminator(_tag),
 ]
+
+
+def is_family(section) -> bool:
+    """Whether a validated ``[reference]`` section is a family of missions."""
+    return isinstance(section, _Family)
+
+
+def numeric_keys(section) -> tuple[str, ...]:
+    """The keys of a validated section that hold a number (in a family, a number or a
+    range): what a sweep may vary; ``center`` as ``center.x`` and ``center.y``."""
+    fam, out = is_family(section), []
+    for name, v in section.model_dump().items():
+        if name in ("kind", "family", "x0", "n_points") or isinstance(v, bool):
+            continue
+        if name == "center":
+            out += ["center.x", "center.y"]
+        elif isinstance(v, int | float) or (fam and isinstance(v, list)):
+            out.append(name)
+    return tuple(out)
 
 
 def check_step(section, dt: float) -> None:
@@ -245,6 +411,13 @@ def check_step(section, dt: float) -> None:
     most one knot, where :func:`~jaxquad.plant.references.reference_increment` is exact):
     else the error naming the field."""
     need = f"sim.dt = {dt:g} s (a rollout step may cross at most one knot)"
+    if is_family(section):
+        try:
+            n = getattr(section, "n_points", 0)
+            refs.family.check_ranges(section.kind, section.ranges(), n, dt)
+        except refs.family.FamilyError as err:
+            raise _error(_field_name(err.field), err.msg) from None
+        return
     if section.kind == "steps" and section.blend < 2 * dt:
         raise _error("blend", f"must be >= 2 {need}")
     if section.kind == "waypoints":
@@ -264,8 +437,14 @@ def check_step(section, dt: float) -> None:
 
 
 def build(section, dtype):
-    """The reference pytree of a validated section, leaves of ``dtype``."""
+    """The reference pytree of a validated section, leaves of ``dtype`` (a family:
+    :class:`~jaxquad.plant.references.ReferenceFamily`, drawn per seed)."""
     s, a = section, lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    if is_family(s):
+        return refs.reference_family(
+            s.kind, n_points=getattr(s, "n_points", 4), clockwise=getattr(s, "clockwise", False),
+            flying_start=s.x0 is None, dtype=dtype, **s.ranges(),
+        )  # fmt: skip
     if s.kind == "helix":
         return refs.HelixReference(a(s.z0), a(s.climb), a(s.radius), a(s.omega), a(s.psi))
     if s.kind == "hover":
@@ -286,7 +465,10 @@ def build(section, dtype):
 def initial_state(section, ref) -> list[float]:
     """X(0) (12 entries): ``x0`` with zero rates if given, else
     :func:`~jaxquad.plant.references.start_state` (X_d(0) + :data:`START_OFFSET`, the
-    reference's rates)."""
+    reference's rates). A family without ``x0``: zeros (each run starts at its drawn
+    mission's start, :func:`jaxquad.plant.family.draw_reference`)."""
     if section.x0 is not None:
         return list(section.x0) + [0.0] * 6
+    if is_family(section):
+        return [0.0] * 12
     return [float(v) for v in np.asarray(refs.start_state(ref), np.float64)]

@@ -36,7 +36,10 @@ in brackets):
   ``U(-x0_ang, x0_ang)`` rad [both 0: X(0) of the base]; rates unchanged;
 * measurement noise: ``noise_std`` is ``noise_pos`` (z, x, y), ``noise_ang`` (phi, theta, psi),
   ``noise_vel``, ``noise_rate`` for the rates [all 0] (static, not random); ``noise_key`` is
-  the key data of ``fold_in(key, 6)``. Noise only acts under ``SimConfig(noise=True)``.
+  the key data of ``fold_in(key, 6)``. Noise only acts under ``SimConfig(noise=True)``;
+* the mission, if the base's reference is a
+  :class:`~jaxquad.plant.references.ReferenceFamily`: drawn from ``fold_in(key, 7)``
+  (:mod:`jaxquad.plant.references.family`; also under ``deterministic=True``).
 
 All draws use float32 uniform bits, cast to the base's dtype, so a seed gives the same
 realisation (to rounding) in float32 and float64.
@@ -58,6 +61,9 @@ from jax import Array
 
 from jaxquad.numerics.unrolled import axis_sum
 from jaxquad.plant.disturbance import Disturbance, Variation
+from jaxquad.plant.references import ReferenceFamily, start_state
+from jaxquad.plant.references import draw as draw_mission
+from jaxquad.plant.references.family import REFERENCE_TAG
 from jaxquad.plant.scenario import Scenario
 
 __all__ = [
@@ -66,6 +72,7 @@ __all__ = [
     "FamilyStructure",
     "RANGE_FIELDS",
     "sample_scenario",
+    "draw_reference",
     "keys_from_seeds",
     "check_family",
     "dryden",
@@ -270,6 +277,21 @@ def _gusts(key, n_gusts: int, r: FamilyRanges, dtype):
     return t0, dur, sign * _u(k_a, r.gust_amp, (n_gusts,), dtype)
 
 
+def draw_reference(key: Array, base: Scenario) -> Scenario:
+    """``base`` with its reference drawn, if it is a
+    :class:`~jaxquad.plant.references.ReferenceFamily`, from ``fold_in(key, REFERENCE_TAG)``
+    (:func:`~jaxquad.plant.references.draw`), and then, with the family's ``flying_start``,
+    X(0) = :func:`~jaxquad.plant.references.start_state` of the drawn mission; else
+    ``base`` itself."""
+    fam = base.reference
+    if not isinstance(fam, ReferenceFamily):
+        return base
+    ref = draw_mission(fam, jax.random.fold_in(key, REFERENCE_TAG))
+    ref = jax.tree.map(lambda a: a.astype(base.x0.dtype), ref)
+    x0 = start_state(ref).astype(base.x0.dtype) if fam.flying_start else base.x0
+    return base._replace(reference=ref, x0=x0)
+
+
 def sample_scenario(
     key: Array,
     base: Scenario,
@@ -282,8 +304,11 @@ def sample_scenario(
     with the numbers in ``ranges`` (traced: :meth:`DisturbanceFamily.ranges`; given, they
     override the family's). Plant, reference and damping terms come from ``base``; D(t) has
     ``n_sines`` sinusoid and ``n_gusts`` gust slots. Distributions: the module docstring.
+    A reference family in ``base`` is drawn first (:func:`draw_reference`: its own key,
+    whatever the disturbance family; X(0) of the drawn mission, then the family's spread).
     """
     dtype = base.x0.dtype
+    base = draw_reference(key, base)
     if isinstance(family, DisturbanceFamily):
         ranges = family.ranges(dtype) if ranges is None else ranges
         family = family.structure

@@ -2,12 +2,16 @@
 (every number the HTML shows; :mod:`jaxquad.report.html` renders its table cells from it),
 and the figures' inputs.
 
-Per controller and window, over the healthy seeds (a diverged run is a counted, flagged row,
-its partial metrics left out of the summaries): per-axis RMS and max error, the 3-D position
-RMS ``sqrt(ms_z + ms_x + ms_y)``, the chattering index (total variation / window, per
-input), the control effort (integral of u^2), the Eq. 10 saturated steps, each as mean,
-median, P95, P99 and worst with bootstrap intervals (:mod:`jaxquad.stats`); the
-divergence rate with its Wilson interval.
+Per compared set (a gain set of one controller, or a controller) and window, over the
+healthy seeds (a diverged run is a counted, flagged row, its partial metrics left out of
+the summaries): per-axis RMS and max error, the 3-D position RMS ``sqrt(ms_z + ms_x +
+ms_y)``, the chattering index (total variation / window, per input), the control effort
+(integral of u^2), the Eq. 10 saturated steps, each as mean, median, P95, P99 and worst
+with bootstrap intervals (:mod:`jaxquad.stats`); the divergence rate with its Wilson
+interval. Every set after the first is compared with the first on the same seeds
+(``compare``): the paired differences of every statistic over the seeds healthy in both,
+with paired bootstrap intervals, the per-seed win rate, and the difference of the
+divergence rates (Newcombe's paired interval).
 """
 
 from __future__ import annotations
@@ -17,11 +21,15 @@ import dataclasses
 import numpy as np
 
 from jaxquad import stats
-from jaxquad.batch.results import INPUTS, column_name, window_label
+from jaxquad.batch.results import INPUTS, column_name, columns, window_label
+from jaxquad.batch.table import Table
 from jaxquad.control.params import AXES
 from jaxquad.report.montecarlo import position_rms, worst_seeds
 
-__all__ = ["METRICS", "per_seed", "summarise", "envelopes", "report_dict"]
+__all__ = [
+    "METRICS", "HEADLINE", "per_seed", "summarise", "compare", "envelopes", "seed_table",
+    "report_dict",
+]  # fmt: skip
 
 #: (metric, labels, description) rows of the summary tables
 METRICS = (
@@ -31,6 +39,12 @@ METRICS = (
     ("chattering", INPUTS, "chattering index (TV / window)"),
     ("effort", INPUTS, "control effort, integral of u^2"),
     ("saturated_steps", (None,), "Eq. 10 arcsin saturated"),
+)
+#: the summary block's rows, over the last window: (metric, label, statistics)
+HEADLINE = (
+    ("rmse", "pos", ("mean", "p95", "worst")),
+    ("chattering", "u2", ("mean",)),
+    ("chattering", "u3", ("mean",)),
 )
 
 
@@ -64,23 +78,75 @@ def per_seed(metrics: dict, windows) -> dict[str, np.ndarray]:
     return cols
 
 
-def summarise(res: dict, windows, pres) -> dict:
-    """One controller: ``divergence`` and ``windows[label][column] = stats.describe(...)``."""
+def summarise(res: dict, windows, pres, boots: dict | None = None) -> dict:
+    """One set: ``divergence`` and ``windows[label][column] = stats.describe(...)``.
+    ``boots``, if given, receives each column's bootstrap statistics (reused by
+    :func:`compare`)."""
     m = res["metrics"]
     healthy = ~np.asarray(m["diverged"], bool)
     cols = per_seed(m, windows)
     n = int(healthy.sum())
     counts = stats.bootstrap_counts(n, pres.bootstrap, pres.rng_seed) if n else None
     out = {"divergence": stats.divergence(m["diverged"], m["t_diverged"], pres.ci)}
-    out["windows"] = {
-        window_label(w): {
-            c: stats.describe(v[healthy], counts, pres.ci)
-            for c, v in cols.items()
-            if c.endswith("@" + window_label(w))
-        }
-        for w in windows
-    }
+    out["windows"] = {}
+    for w in windows:
+        lab = window_label(w)
+        out["windows"][lab] = {}
+        for c, v in cols.items():
+            if not c.endswith("@" + lab):
+                continue
+            b = stats.bootstrap_stats(v[healthy], counts) if n else None
+            if boots is not None and b is not None:
+                boots[c] = b
+            out["windows"][lab][c] = stats.describe(v[healthy], counts, pres.ci, boots=b)
     return out
+
+
+def compare(a: dict, b: dict, windows, pres, boots: tuple[dict, dict] = ({}, {})) -> dict:
+    """Set ``b`` against the baseline ``a`` (:func:`jaxquad.report.montecarlo.collect`
+    entries, the same seeds): the divergence rates' paired difference
+    (:func:`stats.paired_rate_difference`, over every seed) and, over the seeds healthy in
+    both (``n_common``), every summary column's :func:`stats.paired_difference` (resamples
+    of those seeds: :func:`stats.bootstrap_counts` with ``report.rng_seed``, the same as
+    the sets' own summaries when no seed diverged, whose bootstrap statistics ``boots``
+    are then reused)."""
+    if not np.array_equal(a["seeds"], b["seeds"]):
+        raise ValueError("compare: the sets ran on different seeds")
+    da = np.asarray(a["metrics"]["diverged"], bool)
+    db = np.asarray(b["metrics"]["diverged"], bool)
+    both = ~da & ~db
+    n = int(both.sum())
+    reuse = n == int((~da).sum()) == int((~db).sum())
+    counts = stats.bootstrap_counts(n, pres.bootstrap, pres.rng_seed) if n else None
+    ca, cb = per_seed(a["metrics"], windows), per_seed(b["metrics"], windows)
+    out = {"n_common": n, "divergence": stats.paired_rate_difference(da, db, pres.ci)}
+    out["windows"] = {}
+    for w in windows:
+        lab = window_label(w)
+        out["windows"][lab] = {
+            c: stats.paired_difference(
+                ca[c][both], cb[c][both], counts, pres.ci,
+                boots=(boots[0][c], boots[1][c]) if reuse and c in boots[0] else None,
+            )
+            for c in ca
+            if c.endswith("@" + lab)
+        }  # fmt: skip
+    return out
+
+
+def seed_table(label: str, res: dict, windows) -> Table:
+    """The per-seed table of one set (``seeds_<label>.csv`` / ``.parquet``): ``set``,
+    ``controller``, ``seed``, the 3-D position RMS ``rmse_pos@<window>``, every metric
+    column (``rmse_x@10-80``, ... as the sweep's ``results.csv``), ``diverged``,
+    ``t_diverged``."""
+    m, seeds = res["metrics"], res["seeds"].astype(np.int64)
+    n = len(seeds)
+    cols, _ = columns((), seeds, np.zeros(n, np.int64), m, windows)
+    del cols["gain_index"], cols["seed"]
+    pos = position_rms(m)
+    head = {"set": np.full(n, label), "controller": np.full(n, res["controller"]), "seed": seeds}
+    head.update({column_name("rmse", w, "pos"): pos[:, i] for i, w in enumerate(windows)})
+    return Table({**head, **cols})
 
 
 def envelopes(res: dict) -> tuple:
@@ -117,20 +183,34 @@ def worst_list(res: dict, k: int) -> list[dict]:
 def report_dict(cfg, base_cfg, results: dict, params: dict, env: dict, text: str):
     """``report.json`` but for its last key, ``run`` (what differs between two runs of one
     report: timings, date; the rest is bit-identical), which the caller adds once the run is
-    over. ``results``: :func:`montecarlo.collect`; ``params``: the controllers' params;
-    ``env``: :func:`jaxquad.jobs.environment`; ``text``: the resolved config TOML."""
+    over. ``results``: :func:`montecarlo.collect` (one entry per compared set, the first the
+    baseline); ``params``: each set's params; ``env``: :func:`jaxquad.jobs.environment`;
+    ``text``: the resolved config TOML."""
     sim = cfg.sim_config()
     family = cfg.disturbance_family()
-    controllers = {}
-    for name, res in results.items():
-        s = summarise(res, sim.windows, cfg.report)
+    sets, boots = {}, {}
+    for label, res in results.items():
+        boots[label] = {}
+        s = {"controller": res["controller"]}
+        s.update(summarise(res, sim.windows, cfg.report, boots[label]))
         s["worst"] = worst_list(res, cfg.report.worst)
         s["envelope_seeds"] = int((~np.asarray(res["metrics"]["diverged"], bool)).sum())
-        controllers[name] = s
+        sets[label] = s
+    labels = list(results)
+    first = labels[0]
+    compared = {
+        lab: {"baseline": first}
+        | compare(results[first], results[lab], sim.windows, cfg.report, (boots[first], boots[lab]))
+        for lab in labels[1:]
+    }
     windows = [window_label(w) for w in sim.windows]
     note = "" if len(windows) > 1 else f"T = {sim.duration:g} s <= 10 s: only the window [0, T]"
+    if cfg.sets:
+        title = f"{cfg.controllers[0].upper()} gain sets: {' vs '.join(labels)}"
+    else:
+        title = " vs ".join(c.upper() for c in cfg.controllers)
     return {
-        "title": f"jaxquad Monte Carlo report: {' vs '.join(c.upper() for c in cfg.controllers)}",
+        "title": f"jaxquad Monte Carlo report: {title}",
         "reproduce": {
             "command": "jaxquad report --config config.toml --out NEW_DIR",
             "config_toml": text,
@@ -159,8 +239,18 @@ def report_dict(cfg, base_cfg, results: dict, params: dict, env: dict, text: str
             "rng_seed": cfg.report.rng_seed,
             "quantiles": "inverted CDF (an observed value)",
             "over": "healthy (non-diverged) seeds",
+            "paired": "differences over the seeds healthy in both sets, paired bootstrap; win "
+            "rate = share of seeds where the set is lower (ties half); divergence: Newcombe",
         },
-        "gains": {name: _gains(p) for name, p in params.items()},
+        "headline": {
+            "window": windows[-1],
+            "rows": [
+                {"column": column_name(m, sim.windows[-1], lab), "stats": list(st)}
+                for m, lab, st in HEADLINE
+            ],
+        },
+        "gains": {label: _gains(p) for label, p in params.items()},
         "software": env,
-        "controllers": controllers,
+        "sets": sets,
+        "compare": compared,
     }

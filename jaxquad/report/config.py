@@ -3,10 +3,15 @@
 A report TOML names the controllers, the seeds, the rollout (``[sim]``, as the sweep's),
 the disturbance family (``[family]``, :class:`~jaxquad.plant.family.DisturbanceFamily`
 overrides), the base (``base_config``: a simulate TOML, ``gains``: a tuner ``gains.toml``,
-``[base]``: inline, merged in that order, as a sweep's) and the presentation
+``[base]``: inline, merged in that order, as a sweep's), the gain sets compared side by
+side (``[[sets]]``: one controller, each set a label and a ``gains.toml`` or inline gains
+over the base; none: the controllers themselves are compared) and the presentation
 (``[report]``). ``--config`` also takes a plain simulate TOML: it becomes the base, and its
 ``[sim]`` ``dt``, ``duration``, ``dtype``, ``max_position_error`` the rollout's. Flags
-(``--controller``, ``--seeds``, ``--duration``, ``--dtype``, ``--gains``) override the file.
+(``--controller``, ``--seeds``, ``--duration``, ``--dtype``, ``--gains``) override the file:
+one bare ``--gains FILE`` is merged into the base (as before gain sets existed); several,
+or one ``LABEL=FILE`` or ``table2`` (the base gains), are the gain sets
+(:mod:`jaxquad.report.sets`).
 
 Every problem is a :class:`jaxquad.ConfigError` of one line naming the field or flag and its
 allowed range; :func:`resolved_text` is the config with every default filled in and the
@@ -29,6 +34,13 @@ from jaxquad.config.sections import Sim as _SweepSim
 from jaxquad.config.sections import Strict as _M
 from jaxquad.jobs.record import to_toml
 from jaxquad.plant.family import check_family
+from jaxquad.report.sets import (
+    GainSet,
+    base_dump,
+    gain_sets_from_flags,
+    is_comparison,
+    resolve_sets,
+)
 from jaxquad.sim.closed_loop import SimConfig
 
 __all__ = ["ReportConfig", "load_report_config", "resolved_text", "SIMULATE_SECTIONS"]
@@ -69,6 +81,8 @@ class ReportConfig(JobSections, _M):
     sim: Sim = Sim()
     family: dict[str, float | int | bool | list[float]] = {}
     report: Presentation = Presentation()
+    # gain sets of one controller, compared on the same seeds (first: the baseline)
+    sets: list[GainSet] = []
 
     def sim_config(self) -> SimConfig:
         """The Monte Carlo rollout: default windows [0, T] and [10, T] (T > 10), the error
@@ -103,6 +117,7 @@ def _validate(data: dict, root: Path | None) -> tuple[ReportConfig, Config]:
         check_family(cfg.disturbance_family(), _nominal(base_cfg))
     except (TypeError, ValueError) as err:
         _fail("family", str(err).splitlines()[0])
+    resolve_sets(cfg, base_cfg, root)
     return cfg, base_cfg
 
 
@@ -118,11 +133,15 @@ def _is_simulate(data: dict) -> bool:
 
 
 def load_report_config(
-    path: str | Path | None = None, overrides: dict | None = None, gains: str | None = None
+    path: str | Path | None = None,
+    overrides: dict | None = None,
+    gains: str | list[str] | None = None,
 ) -> tuple[ReportConfig, Config]:
     """Read ``path`` (a report or simulate TOML, or none: defaults), apply the flag
     ``overrides`` (``{"controllers": [...], "seeds": 16, "sim.duration": 2.0, ...}``, None
-    values skipped) and the ``--gains`` file; returns the config and its base."""
+    values skipped) and the ``--gains`` flags (one bare path: merged into the base; several,
+    or ``LABEL=PATH`` / ``table2``: the gain sets, replacing the file's ``[[sets]]``);
+    returns the config and its base."""
     data = read_toml(path, "--config file") if path is not None else {}
     root = Path(path).parent if path is not None else None
     if _is_simulate(data):
@@ -138,18 +157,27 @@ def load_report_config(
                 if not isinstance(node, dict):
                     _fail(p, "must be a table")
             node[leaf] = value
-    if gains is not None:
-        frag = read_toml(gains, "--gains file")
+    specs = [gains] if isinstance(gains, str) else list(gains or [])
+    if is_comparison(specs):
+        ctrls = data.get("controllers", ReportConfig.model_fields["controllers"].default)
+        if not isinstance(ctrls, list) or len(ctrls) != 1 or ctrls[0] not in ("ptcm", "cmtc"):
+            raise ConfigError(
+                "--gains: comparing gain sets needs one controller: add --controller ptcm "
+                "or --controller cmtc (--controller both compares the controllers)"
+            )
+        data["sets"] = gain_sets_from_flags(specs, ctrls[0])
+    elif specs:
+        frag = read_toml(specs[0], "--gains file")
         extra = set(frag) - {"ptcm", "cmtc"}
         if extra or not frag:
             raise ConfigError(
-                f"--gains '{gains}': a tuner gains.toml has only [ptcm] / [cmtc] tables"
+                f"--gains '{specs[0]}': a tuner gains.toml has only [ptcm] / [cmtc] tables"
                 + (f", got {sorted(extra)}" if extra else ", got none")
             )
         try:
             parse_config(frag)
         except ConfigError as err:
-            raise ConfigError(f"--gains '{gains}': {err}") from None
+            raise ConfigError(f"--gains '{specs[0]}': {err}") from None
         data["base"] = merge(data.get("base", {}), frag)
     return _validate(data, root)
 
@@ -157,10 +185,11 @@ def load_report_config(
 def resolved(cfg: ReportConfig, base_cfg: Config) -> dict:
     """Every default filled in, seeds as ``{start, count}``, the windows, the base inline."""
     d = cfg.model_dump(exclude={"base_config", "gains", "base"}, exclude_none=True)
-    d["sim"]["windows"] = [list(w) for w in cfg.sim_config().windows]
-    base = parse_config(base_cfg.model_dump()).model_dump(exclude_none=True)
-    base.pop("sim")
-    return {**d, "base": base}
+    d["sim"].pop("windows", None)  # last, as in the first run's text: a rerun of the
+    d["sim"]["windows"] = [list(w) for w in cfg.sim_config().windows]  # file gives it again
+    if not d["sets"]:
+        del d["sets"]  # the resolved text (and fingerprint) of a report without sets as before
+    return {**d, "base": base_dump(base_cfg)}
 
 
 def resolved_text(cfg: ReportConfig, base_cfg: Config) -> str:

@@ -4,6 +4,10 @@ written atomically (the unit of ``--resume``), then the worst seeds re-simulated
 A chunk is ``chunk`` consecutive seeds of one controller (chunk ``c`` is controller
 ``c // per_controller``; the last chunk of a controller is padded with copies of its last
 seed, so every chunk has one shape and one compiled program, and the padding is dropped).
+A report of G gain sets of one controller (``[[sets]]``, ``--gains A --gains B``) runs
+every chunk's seeds for all G sets in the same rollout: G x ``chunk`` lanes, set-major
+(lane ``g * chunk + i`` is set ``g``, seed ``i``), the sets' gains a traced (G, ...)
+argument, so the sets share one compiled program and every set sees the same seeds.
 One chunk is one call of the public batched evaluation
 (:func:`~jaxquad.sim.batched.evaluate_pairs`): all its seeds as the lanes of *one* rollout,
 the family's numbers compiled in as constants (as :func:`jaxquad.batch.run` does), which
@@ -17,7 +21,8 @@ lanes, so a seed's numbers do not depend on the chunk it ran in: resuming, or an
 size, gives the same numbers bit for bit (tested).
 
 Files: ``DIR/chunks/chunk_<c>.npz`` (``m_<metric>``, ``e``, ``seeds``, ``controller``,
-``fingerprint``), via :func:`jaxquad.jobs.write_chunk`.
+``fingerprint``; with gain sets also ``sets``, the labels, and a leading set axis G on
+``m_<metric>`` and ``e``), via :func:`jaxquad.jobs.write_chunk`.
 ``JAXQUAD_REPORT_CHUNK_PAUSE`` (seconds) sleeps after every chunk write (a test hook).
 """
 
@@ -36,6 +41,7 @@ from jaxquad.jobs.chunks import chunk_path, missing, read_chunk, workers
 from jaxquad.jobs.chunks import run_chunks as run_chunks_
 from jaxquad.plant.disturbance import disturbances, true_params
 from jaxquad.plant.family import sample_scenario
+from jaxquad.report.sets import entries
 from jaxquad.sim.batched import evaluate_pairs
 
 __all__ = [
@@ -48,6 +54,7 @@ class Plan(NamedTuple):
     controllers: tuple[str, ...]
     seeds: np.ndarray  # (S,) int32
     chunk: int  # seeds per chunk
+    sets: tuple[str, ...] = ()  # the gain sets' labels (all in every chunk), or none
 
     @property
     def per_controller(self) -> int:
@@ -65,7 +72,16 @@ class Plan(NamedTuple):
 
 def plan(cfg) -> Plan:
     seeds = np.asarray(cfg.seed_list, np.int32)
-    return Plan(tuple(cfg.controllers), seeds, min(cfg.chunk, len(seeds)))
+    sets = tuple(s.label for s in cfg.sets)
+    return Plan(tuple(cfg.controllers), seeds, min(cfg.chunk, len(seeds)), sets)
+
+
+def gain_sets(cfg, base_cfg):
+    """The sets' gains stacked, leaves (G, ...) (None without ``[[sets]]``)."""
+    if not cfg.sets:
+        return None
+    gains = [make(e.controller, config=e.config)[1].gains for e in entries(cfg, base_cfg)]
+    return jax.tree.map(lambda *a: np.stack(a), *gains)
 
 
 def _program(controller, family, sim, fields: tuple[str, ...]):
@@ -74,12 +90,18 @@ def _program(controller, family, sim, fields: tuple[str, ...]):
 
 
 def _batch(controller, family, sim, fields: tuple[str, ...]):
-    """Metrics and the trajectory ``fields`` of a batch of seeds (every lane the base
-    gains): one rollout in the lanes layout."""
+    """Metrics and the trajectory ``fields`` of a batch of seeds: one rollout in the lanes
+    layout. ``fn(seeds, params, base)``: every lane the base gains; ``fn(seeds, params,
+    base, sets)`` with ``sets`` gains of leaves (G, ...) and L = G n seeds: lane ``j``
+    runs set ``j // n`` (set-major)."""
 
-    def fn(seeds, params, base):
+    def fn(seeds, params, base, sets=None):
         n = seeds.shape[0]
-        gains = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *a.shape)), params.gains)
+        if sets is None:
+            gains = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *a.shape)), params.gains)
+        else:
+            per = n // jax.tree.leaves(sets)[0].shape[0]
+            gains = jax.tree.map(lambda a: jnp.repeat(a, per, axis=0), sets)
         m, traj = evaluate_pairs(
             controller, params, base, seeds, gains, family=family, cfg=sim, trajectory=True
         )
@@ -91,16 +113,20 @@ def _batch(controller, family, sim, fields: tuple[str, ...]):
 def run_chunks(cfg, base_cfg, out: Path, fingerprint: str, progress: bool = True) -> dict:
     """Run the chunks with no file in ``out/chunks`` yet (:func:`jaxquad.jobs.run_chunks`);
     returns timings (``compile_s``, ``run_s``, ``env_steps``, ``env_steps_per_s``,
-    ``chunks_run``, ``chunks_skipped``)."""
+    ``chunks_run``, ``chunks_skipped``). With gain sets, ``env_steps`` counts every set's
+    runs (G x seeds x steps)."""
     p, sim, family = plan(cfg), cfg.sim_config(), cfg.disturbance_family()
     todo = missing(out, range(p.n_chunks))
     slots = workers(jax.devices())
     devs = list(dict.fromkeys(slots))
+    sets = gain_sets(cfg, base_cfg)
+    G = max(len(p.sets), 1)
     exes, fixed, compile_s = {}, {}, 0.0
     for name in dict.fromkeys(p.chunk_seeds(c)[0] for c in todo):  # compile before the clock
         ctrl, params, scenario = make(name, config=base_cfg)
-        fixed[name] = {d: jax.device_put((params, scenario), d) for d in devs}
-        pad = jax.device_put(np.zeros(p.chunk, np.int32), devs[0])
+        extra = () if sets is None else (sets,)
+        fixed[name] = {d: jax.device_put((params, scenario, *extra), d) for d in devs}
+        pad = jax.device_put(np.zeros(G * p.chunk, np.int32), devs[0])
         args = {d: (jax.device_put(pad, d), *fixed[name][d]) for d in devs}
         key = ("report", ctrl, family, sim, signature(*args[devs[0]]))
         fns, t = compile_per_device(key, lambda c=ctrl: _program(c, family, sim, ("e",)), args)
@@ -110,15 +136,21 @@ def run_chunks(cfg, base_cfg, out: Path, fingerprint: str, progress: bool = True
     def call(c: int, d) -> dict:  # chunk c on device d: metrics and the tracking errors
         name, seeds = p.chunk_seeds(c)
         padded = np.concatenate([seeds, np.full(p.chunk - len(seeds), seeds[-1], np.int32)])
-        m, traj = exes[name][d](jax.device_put(padded, d), *fixed[name][d])
+        m, traj = exes[name][d](jax.device_put(np.tile(padded, G), d), *fixed[name][d])
         n = len(seeds)
-        data = {f"m_{k}": np.asarray(v)[:n] for k, v in m._asdict().items()}
-        data.update(e=np.asarray(traj["e"])[:n], seeds=seeds, controller=np.asarray(name))
+        if not p.sets:
+            data = {f"m_{k}": np.asarray(v)[:n] for k, v in m._asdict().items()}
+            data.update(e=np.asarray(traj["e"])[:n], seeds=seeds, controller=np.asarray(name))
+            return data
+        split = lambda a: np.asarray(a).reshape(G, p.chunk, *a.shape[1:])[:, :n]  # noqa: E731
+        data = {f"m_{k}": split(v) for k, v in m._asdict().items()}
+        data.update(e=split(traj["e"]), seeds=seeds, controller=np.asarray(name))
+        data["sets"] = np.asarray(p.sets)
         return data
 
     stats = run_chunks_(
         out, todo, call, fingerprint=fingerprint, slots=slots,
-        runs=lambda c: len(p.chunk_seeds(c)[1]), steps_per_run=sim.n_steps, desc="report",
+        runs=lambda c: G * len(p.chunk_seeds(c)[1]), steps_per_run=sim.n_steps, desc="report",
         pause_env="JAXQUAD_REPORT_CHUNK_PAUSE", progress=progress, compile_s=compile_s,
         skipped=p.n_chunks - len(todo),
     )  # fmt: skip
@@ -126,23 +158,30 @@ def run_chunks(cfg, base_cfg, out: Path, fingerprint: str, progress: bool = True
 
 
 def collect(cfg, out: Path) -> dict:
-    """The chunk files as ``{controller: {"seeds": (S,), "metrics": {name: (S, ...)},
-    "e": (S, T, 6), "t": (T,)}}`` in seed order."""
+    """The chunk files as ``{label: {"controller": name, "seeds": (S,), "metrics": {name:
+    (S, ...)}, "e": (S, T, 6), "t": (T,)}}`` in seed order, one entry per compared set
+    (:func:`jaxquad.report.sets.entries`: the gain sets, or the controllers) in page
+    order."""
     p, sim = plan(cfg), cfg.sim_config()
     res = {}
     for k, name in enumerate(p.controllers):
         parts = [
             read_chunk(chunk_path(out, k * p.per_controller + i)) for i in range(p.per_controller)
         ]
-        cat = lambda key, parts=parts: np.concatenate([z[key] for z in parts])  # noqa: E731
-        metrics = {f[2:]: cat(f) for f in parts[0] if f.startswith("m_")}
-        e = cat("e")
-        res[name] = dict(
-            seeds=cat("seeds").astype(np.int64),
-            metrics=metrics,
-            e=e,
-            t=np.arange(e.shape[1]) * sim.decimate * sim.dt,
-        )
+        for g, label in enumerate(p.sets or (name,)):
+
+            def cat(key, parts=parts, g=g):
+                return np.concatenate([z[key][g] if p.sets else z[key] for z in parts])
+
+            metrics = {f[2:]: cat(f) for f in parts[0] if f.startswith("m_")}
+            e = cat("e")
+            res[label] = dict(
+                controller=name,
+                seeds=np.concatenate([z["seeds"] for z in parts]).astype(np.int64),
+                metrics=metrics,
+                e=e,
+                t=np.arange(e.shape[1]) * sim.decimate * sim.dt,
+            )
     return res
 
 
@@ -163,7 +202,9 @@ def worst_seeds(res: dict, k: int) -> list[int]:
 
 def worst_program(cfg, base_cfg, name: str, k: int):
     """The compiled re-simulation of ``k`` seeds of controller ``name`` (see
-    :func:`worst_runs`): ``fn(seeds (k,) int32, params, scenario) -> (metrics, traj, d, m)``.
+    :func:`worst_runs`): ``fn(seeds (k,) int32, params, scenario) -> (metrics, traj, d, m)``;
+    with gain sets, of ``k`` seeds of each of the G sets in one rollout: ``fn(seeds (G k,),
+    params, scenario, sets)``.
 
     It depends on the seeds only through their count, so :func:`jaxquad.report.study.run`
     compiles it while the Monte Carlo's own programs compile, before the worst seeds are
@@ -172,6 +213,8 @@ def worst_program(cfg, base_cfg, name: str, k: int):
     sim = cfg.sim_config()._replace(decimate=cfg.decimation(cfg.report.worst_hz))
     ctrl, params, scenario = make(name, config=base_cfg)
     batch = _batch(ctrl, family, sim, ("t", "X", "u", "e"))
+    sets = gain_sets(cfg, base_cfg)
+    G = 1 if sets is None else len(cfg.sets)
 
     def realisation(seed, t, X, base):
         sc = sample_scenario(jax.random.key(seed), base, family)
@@ -179,35 +222,45 @@ def worst_program(cfg, base_cfg, name: str, k: int):
         mass = jax.vmap(lambda ti: true_params(sc.plant, sc.variation, ti).m)(t)
         return d, mass
 
-    def fn(seeds, params, base):  # one program: the re-run and the realisations
-        m, traj = batch(seeds, params, base)
+    def fn(seeds, params, base, *sets):  # one program: the re-run and the realisations
+        m, traj = batch(seeds, params, base, *sets)
         d, mass = jax.vmap(realisation, (0, None, 0, None))(seeds, traj["t"], traj["X"], base)
         return m, traj, d, mass
 
-    return jax.jit(fn).lower(np.zeros(k, np.int32), params, scenario).compile()
+    extra = () if sets is None else (sets,)
+    return jax.jit(fn).lower(np.zeros(G * k, np.int32), params, scenario, *extra).compile()
 
 
-def worst_runs(cfg, base_cfg, name: str, seeds: list[int], program=None) -> dict:
-    """Re-simulate ``seeds`` of controller ``name`` (one batch) at ``report.worst_hz``:
-    ``t`` (T,), ``X`` (k, T, 12), ``u`` (k, T, 4), ``e`` (k, T, 6),
-    the disturbance realisation ``d`` (k, T, 6) (d1..d6 of Section 5 along the trajectory)
-    and the true mass ``m`` (k, T), and the re-run metrics. ``program``: the
-    :func:`worst_program` of ``len(seeds)`` seeds, if already compiled."""
+def worst_runs(cfg, base_cfg, seeds: dict[str, list[int]], program=None) -> dict:
+    """Re-simulate the seeds of each compared set, ``seeds[label]`` (``k`` each, one batch)
+    at ``report.worst_hz``: ``{label: {t (T,), X (k, T, 12), u (k, T, 4), e (k, T, 6),
+    the disturbance realisation d (k, T, 6) (d1..d6 of Section 5 along the trajectory),
+    the true mass m (k, T), the re-run metrics}}``. Without gain sets ``seeds`` has one
+    controller; ``program``: its :func:`worst_program`, if already compiled."""
+    seeds = {k: v for k, v in seeds.items() if v}
     if not seeds:
         return {}
+    ents = {e.label: e for e in entries(cfg, base_cfg)}
+    name = ents[next(iter(seeds))].controller
+    k = len(next(iter(seeds.values())))
     if program is None:
-        program = worst_program(cfg, base_cfg, name, len(seeds))
+        program = worst_program(cfg, base_cfg, name, k)
     _, params, scenario = make(name, config=base_cfg)
-    s = np.asarray(seeds, np.int32)
-    m, traj, d, mass = jax.tree.map(np.asarray, program(s, params, scenario))
-    t = traj["t"]
-    return dict(
-        seeds=list(seeds),
-        t=t,
-        X=traj["X"],
-        u=traj["u"],
-        e=traj["e"],
-        d=np.asarray(d),
-        m=np.asarray(mass),
-        metrics=m._asdict(),
-    )
+    extra = () if not cfg.sets else (gain_sets(cfg, base_cfg),)
+    labels = list(ents) if cfg.sets else list(seeds)
+    s = np.asarray([x for lab in labels for x in seeds[lab]], np.int32)
+    m, traj, d, mass = jax.tree.map(np.asarray, program(s, params, scenario, *extra))
+    out = {}
+    for g, lab in enumerate(labels):
+        sl = slice(g * k, (g + 1) * k)
+        out[lab] = dict(
+            seeds=list(seeds[lab]),
+            t=traj["t"],
+            X=traj["X"][sl],
+            u=traj["u"][sl],
+            e=traj["e"][sl],
+            d=np.asarray(d)[sl],
+            m=np.asarray(mass)[sl],
+            metrics={f: v[sl] for f, v in m._asdict().items()},
+        )
+    return out

@@ -17,6 +17,12 @@ every operation of a step is a contiguous, vectorisable loop over the lanes, whi
 ``vmap`` (lanes outermost, inner axes of 3 or 9) is not. Lane ``i`` computes exactly the
 arithmetic of an unbatched rollout of its own leaves.
 
+Cursor. A piecewise reference that every lane has its own copy of (a mission per run) is
+read through a cursor carried in the scan state, the segments of the current time and the
+next (:mod:`jaxquad.plant.references.cursor`), instead of searching and looking up the
+lane's segment table twice a step: the same arithmetic on the same coefficients (tested
+bit for bit).
+
 Shifted frame. The plant state is carried as its offset from the reference (any kind,
 :mod:`jaxquad.plant.references`), ``X - X_ref(t)``
 (:func:`~jaxquad.plant.reference.reference_state`; the phi, theta entries of ``X_ref`` are
@@ -46,6 +52,8 @@ from jaxquad.numerics.fusion import materialize
 from jaxquad.numerics.unrolled import axis_all
 from jaxquad.plant.integrate import plant_step_offset
 from jaxquad.plant.reference import reference_state
+from jaxquad.plant.references import PolyHarmonicReference
+from jaxquad.plant.references import cursor as ref_cursor
 from jaxquad.plant.scenario import Scenario
 from jaxquad.sim.metrics import (
     Metrics,
@@ -168,6 +176,7 @@ class Carry(NamedTuple):
     alive: Array
     t_div: Array
     last: Array | None = None  # (12,) a diverged lane's offset at t_div - dt (decimate > 0)
+    cursor: object = None  # where a per-lane piecewise reference is (references.cursor)
 
 
 def lane_shape(sc: Scenario) -> tuple[int, ...]:
@@ -190,6 +199,15 @@ def _healthy(offset: Array, e: Array, cfg: SimConfig) -> Array:
     return finite & att & rates & pos
 
 
+def _use_cursor(ref, lanes) -> bool:
+    """Carry a cursor (:mod:`jaxquad.plant.references.cursor`) for a piecewise reference of
+    several segments that every lane has its own copy of (a shared one is one small table,
+    searched once per step for all lanes: as cheap, and its programs stay as they were)."""
+    if not isinstance(ref, PolyHarmonicReference) or ref.knots.shape[0] < 2:
+        return False
+    return bool(lanes) and ref.knots.shape[1:] == lanes
+
+
 def _parts(controller: Controller, params, sc: Scenario, cfg: SimConfig):
     """``(init, step, finish)`` of one closed loop: ``init() -> carry``,
     ``step(carry, k) -> (carry, out)``, ``finish(carry) -> metrics``."""
@@ -208,22 +226,26 @@ def _parts(controller: Controller, params, sc: Scenario, cfg: SimConfig):
     # the initial state, computed once (a scan constant): also the benign input of frozen lanes
     offset0 = sc.x0 - reference_state(ref, jnp.zeros((), dtype))
     ctrl0 = controller.init(params, sc.x0)
+    cursor = _use_cursor(ref, lanes)
 
     def step(carry: Carry, k):
         # stored once: computed inside each fusion, the scan index is a load LLVM cannot
         # hoist, which keeps those loops scalar (:mod:`jaxquad.numerics.fusion`)
         t = materialize(k.astype(dtype) * dt)
+        # a piecewise reference per lane is read through its cursor: two segments, not K
+        ref_t = ref if carry.cursor is None else ref_cursor.view(ref, carry.cursor)
+        sc_t = sc if carry.cursor is None else sc._replace(reference=ref_t)
         # a frozen (diverged) lane carries its initial state instead of the state that
         # diverged, so the discarded step is finite and its gradient 0, not 0 * inf = NaN
         # (stored there when it diverges: no select of the whole state at every step)
         alive, offset, ctrl_in = carry.alive, carry.offset, carry.ctrl
         obs = offset + sc.noise_std * noise(sc.noise_key, k) if cfg.noise else offset
-        X_obs = reference_state(ref, t) + obs  # the same X_ref(t) as the plant step's (CSE)
-        u, ctrl, aux = controller.step(params, ctrl_in, X_obs, t, ref, dt, offset=obs)
+        X_obs = reference_state(ref_t, t) + obs  # the same X_ref(t) as the plant step's (CSE)
+        u, ctrl, aux = controller.step(params, ctrl_in, X_obs, t, ref_t, dt, offset=obs)
         # an input outside the envelope ends the run here, and never reaches the plant: the
         # discarded step stays finite, so its gradient is 0, not 0 * inf
         u_ok = _input_ok(u, cfg)
-        new = plant_step_offset(sc, t, offset, jnp.where(u_ok, u, jnp.zeros_like(u)), dt)
+        new = plant_step_offset(sc_t, t, offset, jnp.where(u_ok, u, jnp.zeros_like(u)), dt)
         # tracking error of the true state (the controller saw ``obs``): X_d - X
         e = aux["e"] + (obs - offset)[:6] if cfg.noise else aux["e"]
         ok = alive & u_ok & _healthy(new, e, cfg)
@@ -248,6 +270,10 @@ def _parts(controller: Controller, params, sc: Scenario, cfg: SimConfig):
             alive=ok,
             t_div=jnp.where(alive & ~ok, t + dt, carry.t_div),
             last=None if carry.last is None else healthy,
+            # the next step's time as that step computes it
+            cursor=None
+            if carry.cursor is None
+            else ref_cursor.advance(ref, carry.cursor, materialize((k + 1).astype(dtype) * dt)),
         )
         out = Trajectory(t, X, u, e, aux["s"], aux["phi_d"], aux["theta_d"])
         return nxt, out
@@ -261,6 +287,7 @@ def _parts(controller: Controller, params, sc: Scenario, cfg: SimConfig):
             jnp.full(lanes, True),
             jnp.full(lanes, jnp.inf, dtype),
             offset0 if cfg.decimate > 0 else None,
+            ref_cursor.init(ref, jnp.zeros((), dtype)) if cursor else None,
         )
 
     def finish(carry: Carry) -> Metrics:

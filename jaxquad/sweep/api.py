@@ -12,6 +12,7 @@ __all__ = ["SweepOutcome", "sweep", "preflight", "OWNED"]
 #: files a sweep owns in its DIR (``--force`` removes these and the chunks, nothing else)
 OWNED = (
     "results.csv",
+    "results.parquet",
     "summary.csv",
     "config.toml",
     "manifest.json",
@@ -33,6 +34,8 @@ def preflight(cfg, base_cfg):
     """``(space, plan, text)`` of a sweep: its points, its chunk plan and its resolved
     ``config.toml`` text, after checking every point for every controller (bad points
     raise :class:`jaxquad.ConfigError` naming the field, before anything is written)."""
+    from jaxquad.config import ConfigError
+    from jaxquad.config.reference import check_step
     from jaxquad.jobs.record import to_toml
     from jaxquad.sweep import outputs
     from jaxquad.sweep import run as runner
@@ -41,15 +44,19 @@ def preflight(cfg, base_cfg):
 
     space = points(cfg)
     plan = runner.plan(cfg, len(space.values))
+    try:  # the base's reference against the sweep's own step
+        check_step(base_cfg.reference, cfg.sim.dt)
+    except ValueError as err:
+        raise ConfigError(f"base: {err}") from None
     text = to_toml(outputs.resolved(cfg, base_cfg, plan.chunk))
     family = cfg.disturbance_family()
     for name in cfg.controllers:  # every point valid for every controller
         targets = [
-            target(q.name, cfg.controllers, f"parameters[{i}].name")
+            target(q.name, cfg.controllers, f"parameters[{i}].name", q.tables)
             for i, q in enumerate(cfg.parameters)
         ]
         point_sets(
-            make_base(name, base_cfg, family),
+            make_base(name, base_cfg, family, cfg.sim.dt),
             targets,
             [q.mode for q in cfg.parameters],
             space.values,

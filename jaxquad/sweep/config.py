@@ -56,11 +56,14 @@ class Plot(Strict):
 class Parameter(Strict):
     """One swept quantity: ``name`` a dotted path (``gains.lam.x``, ``family.gust_amp``),
     ``mode`` set (the value) or scale (times the base); values from exactly one of
-    ``values``, ``grid`` or (with a top-level ``[sample]``) ``low``/``high``/``log``."""
+    ``values``, ``grid`` or (with a top-level ``[sample]``) ``low``/``high``/``log``;
+    ``name = "reference"`` takes ``tables``, whole ``[reference]`` tables (the point's value
+    is the table's index)."""
 
     name: str
     mode: Literal["set", "scale"] = "set"
     values: list[float] | None = None
+    tables: list[dict] | None = None  # name = "reference": one point per [reference] table
     grid: Grid | None = None
     low: float | None = None
     high: float | None = None
@@ -100,6 +103,16 @@ class SweepConfig(JobSections, Strict):
 
 
 def _check_parameter(where: str, p: Parameter, sampled: bool) -> None:
+    if p.name == "reference" or p.tables is not None:
+        if p.name != "reference":
+            raise _Field(f"{where}.tables", "only for name = 'reference' (whole tables)")
+        if sampled or p.values is not None or p.grid is not None or p.low is not None:
+            raise _Field(f"{where}.tables", "name = 'reference' takes tables only (no [sample])")
+        if not p.tables:
+            raise _Field(f"{where}.tables", "give a non-empty list of [reference] tables")
+        if p.mode != "set":
+            raise _Field(f"{where}.mode", "tables are set, not scaled")
+        return
     given = [k for k in ("values", "grid") if getattr(p, k) is not None]
     has_box = p.low is not None or p.high is not None
     if sampled:

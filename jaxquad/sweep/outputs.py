@@ -1,7 +1,8 @@
 """Files of ``jaxquad sweep``: the resolved ``config.toml`` (written by
 :func:`jaxquad.jobs.to_toml`, fingerprinted by :func:`jaxquad.jobs.fingerprint`),
-``results.csv`` (one row per controller x point x seed), ``summary.csv`` (per controller x
-point), ``manifest.json`` and the plots (:mod:`jaxquad.sweep.plots`). All written
+``results.csv`` (one row per controller x point x seed) and ``results.parquet`` (the same
+table, typed: :mod:`jaxquad.tables`), ``summary.csv`` (per controller x point),
+``manifest.json`` and the plots (:mod:`jaxquad.sweep.plots`). All written
 atomically (temporary file in the same folder, then ``os.replace``)."""
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from jaxquad.jobs.chunks import chunk_path, read_chunk
 from jaxquad.jobs.files import write_json
 from jaxquad.jobs.record import drop_none, environment
 from jaxquad.stats import wilson
+from jaxquad.tables import write_parquet
 
 __all__ = ["resolved", "results_table", "summary_table", "manifest", "finish"]
 
@@ -116,14 +118,16 @@ def manifest(cfg, plan, extra: dict) -> dict:
 
 
 def finish(out: Path, cfg, space, plan, chunk_ids, extra: dict) -> list[str]:
-    """Write ``results.csv`` (rows of ``chunk_ids``), ``manifest.json`` and, when every
+    """Write ``results.csv`` and ``results.parquet`` (rows of ``chunk_ids``),
+    ``manifest.json`` and, when every
     chunk of the sweep is in, ``summary.csv`` and the figures. Returns the files written."""
     from jaxquad.sweep import plots
 
     ids = sorted(chunk_ids)
     res = results_table(cfg, space, plan, out, ids)
     res.to_csv(out / "results.csv")
-    written = ["results.csv"]
+    write_parquet(out / "results.parquet", res, {"jaxquad.table": "sweep.results"})
+    written = ["results.csv", "results.parquet"]
     complete = ids == list(range(plan.n_chunks))
     if complete:
         summ = summary_table(res, space.names)

@@ -104,8 +104,10 @@ def run_chunks(cfg, base_cfg, space, out: Path, ids, fingerprint: str, progress=
     def inputs(c):
         name, idx = p.chunk_points(c)
         if name not in bases:
-            b = make_base(name, base_cfg, family)
-            targets = [target(q.name, cfg.controllers, "parameters") for q in cfg.parameters]
+            b = make_base(name, base_cfg, family, cfg.sim.dt)
+            targets = [
+                target(q.name, cfg.controllers, "parameters", q.tables) for q in cfg.parameters
+            ]
             bases[name] = (b, targets, [q.mode for q in cfg.parameters])
         b, targets, modes = bases[name]
         rows = space.values[np.concatenate([idx, np.full(p.chunk - len(idx), idx[-1])])]

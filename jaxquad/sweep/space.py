@@ -10,7 +10,15 @@ Names (``mode = "set"`` replaces the value, ``"scale"`` multiplies the base):
 * ``family.<field>`` (:data:`jaxquad.plant.family.RANGE_FIELDS`); a ``(low, high)`` pair set
   to ``v`` becomes ``(v, v)``, scaled both ends scale, ``family.<field>.low|high`` is one end;
 * ``plant.<field>``: the true plant's ``m, Ix, Iy, Iz, kx, ky, kz, g`` (the controller's
-  nominal model, e.g. ``theta_g0 = 1/m``, keeps the base values: a model mismatch).
+  nominal model, e.g. ``theta_g0 = 1/m``, keeps the base values: a model mismatch);
+* ``reference.<key>``: a number of the base's ``[reference]`` table (``period``, ``a``,
+  ``radius``, ``speed``, ``center.x``, ...; :func:`jaxquad.config.reference.numeric_keys`);
+  in a family (``family = true``) a range set to ``v`` becomes ``(v, v)``, scaled both
+  ends scale, ``reference.<key>.low|high`` is one end. Each point's table is validated and
+  built on the host (:func:`jaxquad.sweep.sets.point_sets`);
+* ``reference`` with ``tables``: whole ``[reference]`` tables, one point each (its value
+  is the table's index): missions of any kinds in one program (padded to common shapes),
+  or families of one kind and structure.
 
 Points: Cartesian product of every parameter's ``values`` or ``grid`` (first parameter
 outermost), or ``[sample]`` over the box ``low..high`` (log-uniform with ``log = true``):
@@ -46,12 +54,14 @@ _PAIR = {f for f in RANGE_FIELDS if isinstance(getattr(DisturbanceFamily(), f), 
 
 
 class Target(NamedTuple):
-    """Where a parameter lands: ``kind`` gains/design/family/plant, ``field``, ``index``
-    (an int into the field's vector, or None for all of it)."""
+    """Where a parameter lands: ``kind`` gains/design/family/plant/reference, ``field``,
+    ``index`` (an int into the field's vector, or None for all of it); ``tables``: the
+    ``[reference]`` tables of ``name = "reference"`` (the point's value indexes them)."""
 
     kind: str
     field: str
     index: int | None
+    tables: tuple | None = None
 
 
 class Space(NamedTuple):
@@ -68,8 +78,11 @@ def _bad(where: str, msg: str):
     return ConfigError(f"config field '{where}': {msg}")
 
 
-def target(name: str, controllers, where: str) -> Target:
-    """Resolve a dotted parameter name; :class:`jaxquad.ConfigError` naming ``where``."""
+def target(name: str, controllers, where: str, tables=None) -> Target:
+    """Resolve a dotted parameter name; :class:`jaxquad.ConfigError` naming ``where``.
+    ``tables``: the parameter's ``tables`` (``name = "reference"``)."""
+    if name == "reference":
+        return Target("reference", "", None, tuple(tables or ()))
     kind, _, rest = name.partition(".")
     field, _, sub = rest.partition(".")
     if kind == "gains":
@@ -92,7 +105,16 @@ def target(name: str, controllers, where: str) -> Target:
         if field not in PLANT_FIELDS or sub:
             raise _bad(where, f"{name!r}: not a plant parameter {PLANT_FIELDS}")
         return Target(kind, field, None)
-    raise _bad(where, f"{name!r}: unknown parameter (gains.*, design.*, family.*, plant.*)")
+    if kind == "reference":
+        parts = rest.split(".")
+        end = ("low", "high").index(parts.pop()) if parts[-1] in ("low", "high") else None
+        key = ".".join(parts)
+        if not key or not (len(parts) == 1 or (key in ("center.x", "center.y"))):
+            raise _bad(where, f"{name!r}: not reference.<key>[.low|.high] (e.g. reference.period)")
+        return Target(kind, key, end)  # the key is checked against the base (sets.point_sets)
+    raise _bad(
+        where, f"{name!r}: unknown parameter (gains.*, design.*, family.*, plant.*, reference.*)"
+    )
 
 
 def _gains_fields(controller: str) -> tuple[str, ...]:
@@ -137,7 +159,7 @@ def _unit_sample(method: str, n: int, d: int, seed: int) -> np.ndarray:
 def points(cfg) -> Space:
     """The points of a :class:`~jaxquad.sweep.config.SweepConfig` (names checked)."""
     for i, p in enumerate(cfg.parameters):
-        target(p.name, cfg.controllers, f"parameters[{i}].name")
+        target(p.name, cfg.controllers, f"parameters[{i}].name", p.tables)
     names = tuple(p.name for p in cfg.parameters)
     if not names:
         return Space((), np.zeros((1, 0)), "grid", ())
@@ -153,7 +175,11 @@ def points(cfg) -> Space:
                 cols.append(p.low + (p.high - p.low) * u[:, j])
         return Space(names, np.stack(cols, axis=1), "sample", (s.n,))
     axes = [
-        np.asarray(p.values, float) if p.values is not None else _grid(p.grid)
+        np.asarray(p.values, float)
+        if p.values is not None
+        else np.arange(len(p.tables), dtype=float)
+        if p.tables is not None
+        else _grid(p.grid)
         for p in cfg.parameters
     ]
     mesh = np.meshgrid(*axes, indexing="ij")

@@ -95,7 +95,7 @@ def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals) -> None:
         + list(np.exp(h["theta"]))
         for h in res.history
     ]  # fmt: skip
-    outputs.write_csv(out / "history.csv", cols, rows)
+    outputs.write_table(out / "history.csv", cols, rows, "tune.history")
     vrows = []
     for i, v in enumerate(res.validated):
         row = [v[c] for c in VALIDATION_FIXED]
@@ -104,7 +104,13 @@ def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals) -> None:
         if sc is not None:
             scr = [int(sc["passed"]), sc["diverged"], *sc["worst"][1:]]
         vrows.append(row + [i == res.picked, v["fails"], *scr, *np.exp(v["theta"])])
-    outputs.write_csv(out / "validation.csv", (*VALIDATION_COLUMNS, *names), vrows)
+    outputs.write_table(
+        out / "validation.csv",
+        (*VALIDATION_COLUMNS, *names),
+        vrows,
+        "tune.validation",
+        flags=("feasible", "picked"),
+    )
     t = res.timings
     phases = ("compile", "train", "validation", "screen", "test", "total")
     trows = [[k, float(t[k])] for k in phases if k in t]
@@ -130,7 +136,11 @@ def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals) -> None:
         )  # fmt: skip
     if summary is not None:
         outputs.write_json(out / "heldout.json", summary)
-        outputs.write_csv(
-            out / "heldout_seeds.csv", heldout.SEED_COLUMNS, heldout.per_seed_rows(cfg, evals)
+        outputs.write_table(
+            out / "heldout_seeds.csv",
+            heldout.SEED_COLUMNS,
+            heldout.per_seed_rows(cfg, evals),
+            "tune.heldout_seeds",
+            flags=("diverged",),
         )
         outputs.heldout_figure(out / "heldout.png", evals, summary)

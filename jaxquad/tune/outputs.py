@@ -17,6 +17,7 @@ __all__ = [
     "heldout_figure",
     "progress_figure",
     "write_csv",
+    "write_table",
     "write_json",
 ]
 
@@ -51,6 +52,21 @@ def write_csv(path: Path, columns, rows) -> None:
                 cells.append(_num(v))
         body.append(",".join(cells))
     atomic_write(path, "\n".join(body) + "\n")
+
+
+def write_table(path: Path, columns, rows, table: str, flags=()) -> None:
+    """``path`` (a ``.csv``: :func:`write_csv`) and the same table as Parquet beside it
+    (``.parquet``, :func:`jaxquad.tables.write_parquet`: the CSV's column names; integers
+    int64, the columns named in ``flags`` (0/1 in the CSV) bool, labels string, other
+    numbers float64), ``jaxquad.table`` = ``table`` in its metadata."""
+    from jaxquad.tables import write_parquet
+
+    write_csv(path, columns, rows)
+    data = {}
+    for i, c in enumerate(columns):
+        v = np.asarray([r[i] for r in rows]) if rows else np.zeros(0)
+        data[c] = v.astype(bool) if c in flags else v
+    write_parquet(Path(path).with_suffix(".parquet"), data, {"jaxquad.table": table})
 
 
 def progress_figure(

@@ -5,7 +5,9 @@ general :class:`PolyHarmonicReference` (per axis a piecewise polynomial plus har
 the other kinds build: :func:`hover`, :func:`steps` (set-points with minimum-jerk blends),
 :func:`circle` (circle / helix with yaw rate), :func:`lemniscate` (Gerono's figure-eight),
 :func:`waypoints` (minimum-jerk or -snap through waypoints), :func:`sampled` (a C2 spline
-through samples, :func:`read_samples` from a CSV or NPZ file).
+through samples, :func:`read_samples` from a CSV or NPZ file). Seeded missions:
+:class:`ReferenceFamily` (:func:`reference_family`, one draw by :func:`draw`; a scenario
+whose reference is a family draws it per seed, :func:`jaxquad.plant.family.sample_scenario`).
 
 :func:`reference`, :func:`reference_state` and :func:`reference_increment` dispatch on the
 pytree type (static, at trace time), so the plant step and the controllers take either.
@@ -18,27 +20,32 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
-from jaxquad.plant.references import general, helix
+from jaxquad.plant.references import cursor, general, helix
+from jaxquad.plant.references.family import ReferenceFamily, draw, reference_family
 from jaxquad.plant.references.fit import read_samples, sampled, waypoints
 from jaxquad.plant.references.general import AXES, PolyHarmonicReference, pad, stack
 from jaxquad.plant.references.helix import HelixReference, default_reference
-from jaxquad.plant.references.kinds import circle, hover, lemniscate, steps
+from jaxquad.plant.references.kinds import as_general, circle, hover, lemniscate, steps
 
 __all__ = [
     "AXES",
     "HelixReference",
     "PolyHarmonicReference",
     "Reference",
+    "ReferenceFamily",
     "circle",
     "default_reference",
+    "draw",
     "hover",
     "lemniscate",
     "pad",
     "read_samples",
     "reference",
+    "reference_family",
     "reference_increment",
     "reference_state",
     "START_OFFSET",
+    "as_general",
     "sampled",
     "stack",
     "start_state",
@@ -59,6 +66,14 @@ def _impl(ref):
         return helix
     if isinstance(ref, PolyHarmonicReference):
         return general
+    if isinstance(ref, cursor.CursorView):
+        return cursor
+    if isinstance(ref, ReferenceFamily):
+        raise TypeError(
+            "a ReferenceFamily is a distribution of references: draw one first "
+            "(references.draw(family, key), or jaxquad.plant.sample_scenario / jaxquad.evaluate, "
+            "which draw one per seed)"
+        )
     raise TypeError(f"not a reference pytree: {type(ref).__name__}")
 
 

@@ -75,7 +75,12 @@ def _at(ref: PolyHarmonicReference, t: Array):
 def reference(ref: PolyHarmonicReference, t: Array) -> tuple[Array, Array, Array]:
     """X_d, X_d', X_d'' (each (6,), Eq. 8 order) at time t, analytic derivatives."""
     t = jnp.asarray(t, ref.coef.dtype)
-    _, d = _at(ref, t)
+    return values(ref, t, _at(ref, t)[1])
+
+
+def values(ref, t: Array, d: list[Array]) -> tuple[Array, Array, Array]:
+    """X_d, X_d', X_d'' from the polynomial's derivatives ``d`` at t (``poly.derivatives``)
+    and ``ref``'s harmonics (any pytree with ``omega``, ``cos_amp``, ``sin_amp``)."""
     zero = jnp.zeros_like(d[0])
     p = [d[0], d[1] if len(d) > 1 else zero, d[2] if len(d) > 2 else zero]
     if ref.omega.shape[0]:
@@ -103,12 +108,24 @@ def reference_increment(ref: PolyHarmonicReference, t: Array, dt: Array) -> Arra
         dp, dv = poly.increment(d, dt)
     else:
         j, kj = _segment(ref, t + dt)
-        crossed = j != i
-        h1 = jnp.where(crossed, kj - t, dt)
-        h2 = jnp.where(crossed, (t - kj) + dt, jnp.zeros_like(h1))
-        dp1, dv1 = poly.increment(d, h1)
-        dp2, dv2 = poly.increment(_coefs(ref, j), h2)
-        dp, dv = dp1 + dp2, dv1 + dv2
+        dp, dv = split_increment(d, _coefs(ref, j), j != i, kj, t, dt)
+    return finish_increment(ref, t, dt, dp, dv)
+
+
+def split_increment(d, coefs_j, crossed, kj, t, dt) -> tuple[Array, Array]:
+    """The polynomial's increments over [t, t + dt] from its derivatives ``d`` at t:
+    where ``crossed``, split at the knot ``kj``, the rest from ``kj`` on segment j's
+    Taylor coefficients ``coefs_j``."""
+    h1 = jnp.where(crossed, kj - t, dt)
+    h2 = jnp.where(crossed, (t - kj) + dt, jnp.zeros_like(h1))
+    dp1, dv1 = poly.increment(d, h1)
+    dp2, dv2 = poly.increment(coefs_j, h2)
+    return dp1 + dp2, dv1 + dv2
+
+
+def finish_increment(ref, t, dt, dp, dv) -> Array:
+    """The polynomial's increments ``dp``, ``dv`` (4, *lanes) plus the harmonics' of
+    ``ref``, as the (12,) increment of ``X_ref``."""
     if ref.omega.shape[0]:
         hp, hv = harmonic.increment(ref.omega, ref.cos_amp, ref.sin_amp, t, dt)
         dp, dv = dp + hp, dv + hv

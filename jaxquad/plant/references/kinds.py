@@ -14,9 +14,11 @@ import jax.numpy as jnp
 from jax import Array
 
 from jaxquad.plant.references.general import PolyHarmonicReference
+from jaxquad.plant.references.helix import HelixReference
 
 __all__ = [
-    "hover", "steps", "circle", "lemniscate", "axes_of_points", "MIN_JERK", "MIN_JERK_MID",
+    "hover", "steps", "circle", "lemniscate", "as_general", "axes_of_points", "MIN_JERK",
+    "MIN_JERK_MID",
 ]  # fmt: skip
 
 #: the minimum-jerk (quintic) blend s(u) = 10 u^3 - 15 u^4 + 6 u^5 on [0, 1]: its Taylor
@@ -126,3 +128,16 @@ def lemniscate(
     return _linear_plus(
         base, (climb, yaw_rate, 0.0, 0.0), jnp.stack([w, 2 * w]), sin_amp * 0, sin_amp, dtype
     )
+
+
+def as_general(ref) -> PolyHarmonicReference:
+    """A :class:`~jaxquad.plant.references.helix.HelixReference` in the general form (one
+    segment, one harmonic: the same trajectory, evaluated to rounding, not bit for bit, as
+    the closed form), so it can be stacked with other kinds; any other reference as it is."""
+    if not isinstance(ref, HelixReference):
+        return ref
+    r, zero = ref.radius, jnp.zeros_like(ref.radius)
+    cos_amp = jnp.stack([zero, zero, r, zero])[:, None]
+    sin_amp = jnp.stack([zero, zero, zero, r])[:, None]
+    base, rate = (ref.z0, ref.psi, zero, zero), (ref.climb, zero, zero, zero)
+    return _linear_plus(base, rate, ref.omega[None], cos_amp, sin_amp, r.dtype)
