@@ -26,8 +26,13 @@ def main() -> None:
     p.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--block", type=int, default=None, help="steps per block (~sqrt(n))")
-    p.add_argument("--xla", action="append", default=[], metavar="KEY=VALUE",
-                   help="an XLA compiler option for the gradient program (repeatable)")
+    p.add_argument(
+        "--xla",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an XLA compiler option for the gradient program (repeatable)",
+    )
     p.add_argument("--skip-forward", action="store_true")
     a = p.parse_args()
     if a.dtype == "float64":
