@@ -12,7 +12,8 @@ from jaxquad.report.config import load_report_config
 def test_worst_rerun_is_the_monte_carlo_of_its_seeds():
     cfg, base = load_report_config(None, {"controllers": ["cmtc"], "sim.duration": 0.4})
     seeds = [11, 5, 7]
-    runs = montecarlo.worst_runs(cfg, base, "cmtc", seeds)
+    runs = montecarlo.worst_runs(cfg, base, {"cmtc": seeds})["cmtc"]
+    assert runs["seeds"] == seeds
     ctrl, params, scenario = jq.make("cmtc", config=base)
     fn = montecarlo._program(ctrl, cfg.disturbance_family(), cfg.sim_config(), ("e",))
     chunk = np.arange(16, dtype=np.int32)  # the seeds among 13 others, at other lanes
