@@ -20,7 +20,8 @@ columns give the same bytes (no timestamps), so a ``--resume`` rewrites them bit
 Written today: ``results.parquet`` of ``jaxquad sweep`` / ``merge`` (one row per
 controller x point x seed), ``seeds_<set>.parquet`` of ``jaxquad report`` (one row per
 seed of each compared gain set or controller) and ``history.parquet``,
-``validation.parquet``, ``heldout_seeds.parquet`` of ``jaxquad tune``
+``validation.parquet``, ``heldout_seeds.parquet`` (and ``heldout_missions.parquet``) of
+``jaxquad tune``
 (:func:`jaxquad.tune.outputs.write_table`). ``pyarrow`` is a dependency; ``pandas`` is
 optional (:meth:`Results.to_pandas`).
 """
@@ -36,7 +37,7 @@ from jaxquad.jobs.files import atomic_write
 __all__ = ["Results", "arrow_table", "load_results", "read_parquet", "write_parquet"]
 
 _STR = ("controller", "set")
-_TUNE = ("tune.history", "tune.validation", "tune.heldout_seeds")
+_TUNE = ("tune.history", "tune.validation", "tune.heldout_seeds", "tune.heldout_missions")
 
 
 def _column(name: str, a: np.ndarray):
@@ -128,7 +129,7 @@ def load_results(path: Path | str) -> Results:
     A sweep folder gives ``{"results": table}``; a report folder one table per compared
     gain set or controller, ``{label: table}`` in the order of the page; a ``jaxquad tune``
     folder ``{"history", "validation", "heldout_seeds"}`` (the last when the test
-    evaluation ran). A folder with no
+    evaluation ran; ``heldout_missions`` with test missions). A folder with no
     such file (not a job directory, or a run still going) is a ``FileNotFoundError``."""
     d = Path(path)
     found = []

@@ -51,7 +51,8 @@ def _toml(v):
     if isinstance(v, list):
         return "[" + ", ".join(_toml(x) for x in v) + "]"
     if isinstance(v, dict):
-        return "{" + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + "}"
+        key = lambda k: k if k.replace("_", "").replace("-", "").isalnum() else json.dumps(k)  # noqa: E731
+        return "{" + ", ".join(f"{key(k)} = {_toml(x)}" for k, x in v.items()) + "}"
     return repr(v)
 
 
@@ -791,3 +792,107 @@ def test_tuning_programs_are_a_bounded_lru(monkeypatch):
     pr._forward_program(p.controller, p.family.structure, s._replace(dt=6e-3), p.space)
     pr._forward_program(p.controller, p.family.structure, s._replace(dt=7e-3), p.space)
     assert len(pr._PROGRAMS) == 3 and id(fns[0]) not in pr._COMPILING
+
+
+# --- missions: the training reference and the test missions ------------------------------
+
+MISSIONS = """
+budget = "2g"
+[variables]
+lam = ["x", "y"]
+[reference]  # train on lemniscates, a mission per seed
+kind = "lemniscate"
+family = true
+a = [1.5, 2.5]
+b = [1.0, 2.0]
+period = [15.0, 30.0]
+z0 = 1.0
+[train]
+duration = 0.3
+window = [0.1, 0.3]
+seeds = 2
+long = 0
+replay = 0
+[validation]
+seeds = 2
+seed_start = 100000
+duration = 0.3
+window = [0.1, 0.3]
+every = 2
+screen_seeds = 0
+[heldout]
+seeds = 4
+seed_start = 200000
+duration = 0.3
+window = [0.1, 0.3]
+scales = [1.2]
+bootstrap = 50
+[heldout.missions.helix]  # and test on the paper's helix too
+kind = "helix"
+[cmaes]
+popsize = 4
+"""
+
+
+def test_training_and_test_missions_fly_their_references(tmp_path):
+    """The top-level test sections fly the training mission (``[reference]``: lemniscates)
+    and ``missions.helix`` the Section 5 helix: Table 2's per-seed numbers of each equal an
+    independent ``jq.evaluate`` of the base gains on that mission's scenario (same seeds,
+    family and horizon), and each mission's improvement is recomputed from
+    ``heldout_missions.csv``."""
+    from jaxquad.tune import load_tune_config, tune
+
+    path = tmp_path / "missions.toml"
+    path.write_text(MISSIONS)
+    cfg = load_tune_config(path)
+    out = tmp_path / "out"
+    res = tune(cfg, out)
+    h = json.loads((out / "heldout.json").read_text(), parse_constant=_no_nan)
+    assert set(h["missions"]) == {"helix"} and set(h["missions"]["helix"]["stressed"]) == {"x1.2"}
+    assert (out / "heldout_helix.png").stat().st_size > 0
+    rows = list(csv.DictReader(open(out / "heldout_missions.csv")))
+    assert list(rows[0]) == ["mission", *SEED_COLUMNS] and len(rows) == 2 * 2 * 4
+    seeds = jnp.arange(200000, 200004)
+    sim = jq.SimConfig(dt=1e-3, duration=0.3, windows=((0.1, 0.3),))
+    ref = tomllib.loads(MISSIONS)["reference"]
+    lem = jq.load_config(None, {"reference": ref, "sim.dtype": "float32"})
+    for scenario, table in (
+        (lem.scenario(), list(csv.DictReader(open(out / "heldout_seeds.csv")))),
+        (jq.make("ptcm")[2], rows),
+    ):
+        ctrl, params, _ = jq.make("ptcm")
+        m = jq.evaluate(ctrl, params, scenario, seeds, cfg=sim)
+        want = np.asarray(m.ms[0, :, 0][:, [0, 4, 5]], np.float64)
+        got = np.array(
+            [[float(r[k]) for k in ("ms_z", "ms_x", "ms_y")] for r in table
+             if r["set"] == "table2" and float(r["scale"]) == 1.0]
+        )  # fmt: skip
+        np.testing.assert_allclose(got, want, rtol=2e-6)
+    helix = {
+        n: [r for r in rows if r["set"] == n and float(r["scale"]) == 1.0]
+        for n in ("tuned", "table2")
+    }
+    e = {n: sum(float(r[k]) for r in v for k in ("ms_z", "ms_x", "ms_y")) for n, v in helix.items()}
+    assert h["missions"]["helix"]["tracking_improvement"] == pytest.approx(
+        1 - (e["tuned"] / e["table2"]) ** 0.5, rel=1e-12
+    )
+    assert res.mission_metrics["helix"][1.0][1]["ms"].shape == (4, 1, 6)
+
+
+@pytest.mark.parametrize(
+    "section, field",
+    [
+        ({"reference": {"kind": "lemniscate", "period": -1.0}}, "reference.period"),
+        ({"heldout": {"missions": {"w": {"kind": "waypoints", "family": True, "n_points": 1}}}},
+         "heldout.missions.w.n_points"),
+        ({"heldout": {"missions": {"a b": {"kind": "helix"}}}}, "heldout.missions.a b"),
+        ({"heldout": {"missions": {"h": {"kind": "spiral"}}}}, "heldout.missions.h.kind"),
+    ],
+)  # fmt: skip
+def test_bad_missions_name_the_field(tmp_path, section, field):
+    from jaxquad.tune import load_tune_config
+
+    path = tmp_path / "bad.toml"
+    path.write_text("\n".join(f"{k} = {_toml(v)}" for k, v in section.items()) + "\n")
+    with pytest.raises(jq.ConfigError, match=f"config field '{field}'"):
+        load_tune_config(path)

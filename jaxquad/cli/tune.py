@@ -132,5 +132,12 @@ def run(args) -> int:
                 f"  stressed {name}: improvement {st['tracking_improvement']:.3f}, diverged "
                 f"{st['diverged']}, worst per-seed chattering ratio {worst:.2f}"
             )
+        for name, m in s.get("missions", {}).items():
+            ci = m["tracking_improvement_ci"]
+            print(
+                f"  mission {name}: improvement {m['tracking_improvement']:.3f} [{ci[0]:.3f}, "
+                f"{ci[1]:.3f}], diverged {m['diverged']}, chattering ratio "
+                + " ".join(f"{k}={v:.3f}" for k, v in m["chattering_ratio"].items())
+            )
     print(f"wrote {out}")
     return 0

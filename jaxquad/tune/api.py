@@ -32,6 +32,7 @@ class TuneOutcome(NamedTuple):
     heldout: dict | None  # heldout.json's content (None if heldout.seeds = 0)
     heldout_metrics: dict | None  # {scale: (tuned, base) per-seed metrics}
     problem: object  # jaxquad.tune.problem.Problem
+    mission_metrics: dict | None = None  # {mission: {scale: (tuned, base)}} (heldout.missions)
 
 
 def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=None, started=None):
@@ -40,14 +41,16 @@ def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=N
 
     With ``out`` (a directory) write ``gains.toml``, ``history.csv``, ``validation.csv``,
     ``timings.csv``, ``progress.png``, ``heldout.json``, ``heldout_seeds.csv``,
-    ``heldout.png`` and the checkpoint there (``resume`` continues from
+    ``heldout.png`` (with ``heldout.missions``: ``heldout_missions.csv`` and
+    ``heldout_<mission>.png``) and the checkpoint there (``resume`` continues from
     ``out/checkpoint.pkl``); with ``out=None`` nothing is written. ``progress(gen, total,
     info)`` is called once per generation. ``started``: the ``time.perf_counter()`` the
     wall-clock budget counts from (default: now; the CLI passes its own start).
     """
     started = time.perf_counter() if started is None else started
     from jaxquad.tune import heldout
-    from jaxquad.tune.problem import make_problem
+    from jaxquad.tune.config import missions
+    from jaxquad.tune.problem import make_problem, mission_problem
     from jaxquad.tune.study import run_study
 
     out = Path(out) if out is not None else None
@@ -60,19 +63,29 @@ def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=N
     tuned = (
         base if theta is None else problem.space.from_log(np.asarray(theta, problem.dtype), base)
     )
-    summary = evals = None
+    summary = evals = by_mission = None
     if cfg.heldout.seeds:
         t0 = time.perf_counter()
         chunk = problem.chunk(3 * 2 * cfg.validation.seeds)  # the validation program's
         evals = heldout.evaluate_heldout(cfg, problem, theta, chunk)
         summary = heldout.summarise(cfg, evals)
+        by_mission = {
+            label: heldout.evaluate_heldout(
+                cfg, mission_problem(problem, ref, f"heldout.missions.{label}"), theta, chunk
+            )
+            for label, ref in missions(cfg).items()
+        }
+        if by_mission:
+            summary["missions"] = {
+                m: heldout.mission_summary(cfg, e) for m, e in by_mission.items()
+            }
         res.timings["test"] = time.perf_counter() - t0
     if out is not None:
-        write_outputs(cfg, out, problem, res, tuned, summary, evals)
-    return TuneOutcome(tuned, base, res, summary, evals, problem)
+        write_outputs(cfg, out, problem, res, tuned, summary, evals, by_mission)
+    return TuneOutcome(tuned, base, res, summary, evals, problem, by_mission or None)
 
 
-def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals) -> None:
+def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals, by_mission=None) -> None:
     from jaxquad.tune import heldout, outputs
 
     space = problem.space
@@ -144,3 +157,19 @@ def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals) -> None:
             flags=("diverged",),
         )
         outputs.heldout_figure(out / "heldout.png", evals, summary)
+    if by_mission:
+        rows = [
+            [label, *row]
+            for label, e in by_mission.items()
+            for row in heldout.per_seed_rows(cfg, e)
+        ]
+        outputs.write_table(
+            out / "heldout_missions.csv",
+            ("mission", *heldout.SEED_COLUMNS),
+            rows,
+            "tune.heldout_missions",
+            flags=("diverged",),
+        )
+        for label, e in by_mission.items():
+            sec = {**summary, **summary["missions"][label]}
+            outputs.heldout_figure(out / f"heldout_{label}.png", e, sec, mission=label)

@@ -16,7 +16,14 @@ from typing import Annotated, Literal
 
 from pydantic import Field, ValidationError, model_validator
 
-from jaxquad.config.schema import ConfigError, format_error, load_config, read_toml
+from jaxquad.config.schema import (
+    Config,
+    ConfigError,
+    format_error,
+    load_config,
+    parse_config,
+    read_toml,
+)
 from jaxquad.config.sections import FieldError as _Field
 from jaxquad.config.sections import Strict as _M
 from jaxquad.control.params import AXES
@@ -30,6 +37,8 @@ __all__ = [
     "STRESS_SCALED",
     "TuneConfig",
     "load_tune_config",
+    "mission_config",
+    "missions",
     "parse_budget",
     "parse_tune_config",
     "resolved_text",
@@ -113,6 +122,10 @@ class Heldout(_M):
     chunk: PosInt = 32  # seeds per evaluate call
     bootstrap: PosInt = 1000
     ci: Frac = 0.95
+    # more test missions, each a [reference] table as in a simulate config (a kind and its
+    # parameters, or family = true with ranges): heldout.json "missions", same seeds and
+    # scales; the top-level sections are on the training mission (`reference`)
+    missions: dict[str, dict] | None = None
 
 
 class CMAES(_M):
@@ -156,6 +169,9 @@ class TuneConfig(_M):
     box: Pair = [0.01, 100.0]  # search box: multipliers of the base per entry
     bounds: dict[str, Pair] = {}  # absolute box per field (intersected with box)
     family: dict[str, float | int | bool | list[float]] = {}  # DisturbanceFamily overrides
+    # the training mission (train, validation, screen, the top-level test sections): a
+    # [reference] table as in a simulate config; None: base_config's (the Section 5 helix)
+    reference: dict | None = None
     objective: Objective = Objective()
     train: Train = Train()
     validation: Validation = Validation()
@@ -196,6 +212,10 @@ class TuneConfig(_M):
             parse_budget(self.budget)
         except ValueError as err:
             raise _Field("budget", str(err)) from None
+        for label in self.heldout.missions or {}:
+            if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]*", label):
+                msg = "a mission label is letters, digits, '_', '-' or '.'"
+                raise _Field(f"heldout.missions.{label}", msg)
         if len(set(self.objective.constrained)) != len(self.objective.constrained):
             raise _Field("objective.constrained", "repeated input")
         for sec in ("train", "validation", "heldout"):
@@ -291,16 +311,50 @@ def resolved_text(cfg: TuneConfig) -> str:
     return to_toml(drop_none(cfg.model_dump(mode="json", exclude={"budget"})))
 
 
+def missions(cfg: TuneConfig) -> dict[str, dict]:
+    """The test missions by label: ``heldout.missions`` (empty without)."""
+    return dict(cfg.heldout.missions or {})
+
+
+def mission_config(cfg: TuneConfig, reference: dict | None, field: str = "reference") -> Config:
+    """The simulate :class:`~jaxquad.config.Config` of ``base_config`` with its
+    ``[reference]`` replaced by ``reference`` (``None``: kept) and the tuner's dtype and
+    step; an error names the field as ``field.<key>``."""
+    data = {} if cfg.base_config is None else read_toml(cfg.base_config)
+    if reference is not None:
+        data["reference"] = reference
+    data["sim"] = {**data.get("sim", {}), "dtype": cfg.dtype, "dt": cfg.train.dt}
+    try:
+        return parse_config(data, None if cfg.base_config is None else Path(cfg.base_config).parent)
+    except ConfigError as err:
+        msg = str(err).replace("config field 'reference", f"config field '{field}", 1)
+        raise ConfigError(msg) from None
+
+
+def _absolute_paths(section: dict | None, root: Path) -> None:
+    """A ``kind = "file"`` mission's relative ``path``, read from the tune file's folder."""
+    if isinstance(section, dict) and isinstance(section.get("path"), str):
+        if not Path(section["path"]).is_absolute():
+            section["path"] = str(root / section["path"])
+
+
 def load_tune_config(path: str | Path | None, overrides: dict | None = None) -> TuneConfig:
     """The :class:`TuneConfig` of a TOML file (``None``: the default problem), with
-    top-level ``overrides`` (e.g. the CLI's ``--controller``, ``--method``, ``--budget``)."""
+    top-level ``overrides`` (e.g. the CLI's ``--controller``, ``--method``, ``--budget``).
+    The base config, the training mission and every test mission are validated here."""
     data = {} if path is None else read_toml(path)
     data.update({k: v for k, v in (overrides or {}).items() if v is not None})
     cfg = parse_tune_config(data)
+    root = Path(".") if path is None else Path(path).parent
     if cfg.base_config is not None:
         base = Path(cfg.base_config)
-        if path is not None and not base.is_absolute():
-            base = Path(path).parent / base
+        if not base.is_absolute():
+            base = root / base
         load_config(base)  # validate now (ConfigError names its field)
         cfg.base_config = str(base)
+    _absolute_paths(cfg.reference, root)
+    mission_config(cfg, cfg.reference)
+    for label, section in missions(cfg).items():
+        _absolute_paths(section, root)
+        mission_config(cfg, section, f"heldout.missions.{label}")
     return cfg

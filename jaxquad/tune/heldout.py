@@ -17,7 +17,7 @@ import numpy as np
 from jaxquad.stats import paired_bootstrap
 from jaxquad.tune.objective import POS
 
-__all__ = ["evaluate_heldout", "summarise", "per_seed_rows", "SEED_COLUMNS"]
+__all__ = ["evaluate_heldout", "summarise", "mission_summary", "per_seed_rows", "SEED_COLUMNS"]
 
 SEED_COLUMNS = (
     "scale", "seed", "set", "ms_z", "ms_x", "ms_y",
@@ -110,6 +110,13 @@ def summarise(cfg, evals: dict) -> dict:
         "stressed": {f"x{s:g}": _section(*evals[s], h, rng) for s in scales[1:]},
     }
     return out
+
+
+def mission_summary(cfg, evals: dict) -> dict:
+    """``heldout.json`` ``missions.<label>``: :func:`summarise`'s sections of a test
+    mission (the seeds, horizon and interval level are the top level's)."""
+    drop = ("seeds", "n_seeds", "duration", "window", "ci_level")
+    return {k: v for k, v in summarise(cfg, evals).items() if k not in drop}
 
 
 def per_seed_rows(cfg, evals: dict) -> list[list]:

@@ -124,9 +124,10 @@ def progress_figure(
     atomic_savefig(path, fig)
 
 
-def heldout_figure(path: Path, evals: dict, summary: dict) -> None:
+def heldout_figure(path: Path, evals: dict, summary: dict, mission: str | None = None) -> None:
     """Per-seed position RMS of tuned vs Table 2 at each amplitude scale (box plots, with
-    the improvement and its interval), and the seed-mean chattering per input (nominal)."""
+    the improvement and its interval), and the seed-mean chattering per input (nominal);
+    ``mission``: the test mission's label, in the titles."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(11, 4.2), layout="constrained")
@@ -142,7 +143,8 @@ def heldout_figure(path: Path, evals: dict, summary: dict) -> None:
     ax1.set(
         yscale="log",
         ylabel=f"position RMS over [{t0:g}, {t1:g}] s (mm)",
-        title=f"test seeds (n={summary['n_seeds']}), nominal: {ti:.1%} [{ci[0]:.1%}, {ci[1]:.1%}]",
+        title=f"{'' if mission is None else f'mission {mission}, '}test seeds "
+        f"(n={summary['n_seeds']}), nominal: {ti:.1%} [{ci[0]:.1%}, {ci[1]:.1%}]",
     )
     ax1.tick_params(axis="x", labelsize=7)
     ax1.title.set_fontsize(9)

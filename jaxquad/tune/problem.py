@@ -28,11 +28,11 @@ from jaxquad.jobs.chunks import map_chunks
 from jaxquad.plant.family import DisturbanceFamily
 from jaxquad.sim import evaluate_pairs
 from jaxquad.sim.closed_loop import SimConfig
-from jaxquad.tune.config import STRESS_SCALED, TuneConfig
+from jaxquad.tune.config import STRESS_SCALED, TuneConfig, mission_config
 from jaxquad.tune.objective import lagrangian
 from jaxquad.tune.params import GainSpace, gain_space
 
-__all__ = ["Problem", "make_problem", "draw_ranges", "lagrangian_loss"]
+__all__ = ["Problem", "make_problem", "mission_problem", "draw_ranges", "lagrangian_loss"]
 
 
 def draw_ranges(ranges, scales):
@@ -252,10 +252,20 @@ def make_problem(cfg: TuneConfig) -> Problem:
     ``jax_enable_x64`` switched on by the caller (the CLI does)."""
     if cfg.dtype == "float64" and not jax.config.jax_enable_x64:
         raise ValueError("dtype = 'float64' needs jax_enable_x64 (jaxquad.enable_x64_if_needed)")
-    ctrl, params, scenario = make(cfg.controller, config=cfg.base_config, dtype=cfg.dtype)
+    base = cfg.base_config if cfg.reference is None else mission_config(cfg, cfg.reference)
+    ctrl, params, scenario = make(cfg.controller, config=base, dtype=cfg.dtype)
     dtype = jnp.float64 if cfg.dtype == "float64" else jnp.float32
     space = gain_space(cfg, params.gains)
     dev = jax.devices()[0]
     workers = (os.cpu_count() or 1) if dev.platform == "cpu" else 1
     workers = int(os.environ.get("JAXQUAD_TUNE_WORKERS", workers))
     return Problem(cfg, ctrl, params, scenario, space, cfg.disturbance_family(), dtype, workers)
+
+
+def mission_problem(problem: Problem, reference: dict, field: str = "reference") -> Problem:
+    """``problem`` flying the mission ``reference`` (a ``[reference]`` table: its
+    reference and X(0), :func:`~jaxquad.tune.config.mission_config`); the gains, the
+    design, the family and the programs' settings unchanged."""
+    cfg = mission_config(problem.cfg, reference, field)
+    _, _, scenario = make(problem.cfg.controller, config=cfg, dtype=problem.cfg.dtype)
+    return problem._replace(scenario=scenario)
