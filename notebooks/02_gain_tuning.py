@@ -37,6 +37,8 @@
 # %%
 import os
 
+import jax
+import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -364,6 +366,70 @@ ax.set(
 ax.grid(alpha=0.3, which="both")
 ax.legend()
 fig.tight_layout()
+
+# %% [markdown]
+# ## Missions: tune on lemniscates, test on the helix and on waypoints
+#
+# Gains are only as good as the missions they were tuned on. `[reference]` in a tune
+# config sets the training mission (here a family of lemniscates, a size and a period
+# drawn per seed), and `[heldout.missions.<label>]` more test missions
+# (`sweeps/tune_lemniscate.toml`: the paper's helix and random waypoint paths). Then we fly
+# Table 2, the PTCM gains tuned above on the helix and the gains tuned on lemniscates on
+# each mission, on the same test seeds, with `jq.evaluate`.
+
+# %%
+if FAST:
+    lem_cfg = jt.load_tune_config(
+        "../sweeps/tune_smoke.toml",
+        {
+            "reference": jt.load_tune_config("../sweeps/tune_lemniscate.toml").reference,
+            "heldout": {**ptcm_cfg.heldout.model_dump(), "missions": {"helix": {"kind": "helix"}}},
+        },
+    )
+else:
+    lem_cfg = jt.load_tune_config("../sweeps/tune_lemniscate.toml", {"budget": BUDGET})
+lem = jt.tune(lem_cfg)
+test_missions = {"lemniscate": lem_cfg.reference, **(lem_cfg.heldout.missions or {})}
+for label, sec in [("lemniscate", lem.heldout), *lem.heldout.get("missions", {}).items()]:
+    ci = sec["tracking_improvement_ci"]
+    print(
+        f"tuned on lemniscates, tested on {label}: improvement {sec['tracking_improvement']:.3f} "
+        f"[{ci[0]:.3f}, {ci[1]:.3f}], chattering u2/u3/u4 "
+        + "/".join(f"{sec['chattering_ratio'][u]:.3f}" for u in ("u2", "u3", "u4"))
+    )
+
+# %%
+h = lem_cfg.heldout
+seeds = jnp.arange(h.seed_start, h.seed_start + h.seeds)
+sim = jq.SimConfig(dt=lem_cfg.train.dt, duration=h.duration, windows=(tuple(h.window),))
+ctrl, params, _ = jq.make("ptcm")
+sets = {
+    "Table 2": params.gains,
+    "tuned on helix": outcomes["ptcm"].gains,
+    "tuned on lemniscates": lem.gains,
+}
+stacked = jax.tree.map(lambda *g: jnp.stack(g), *sets.values())
+rows = {}
+for label, ref in test_missions.items():
+    scenario = jq.load_config(None, {"reference": ref, "sim.dtype": "float32"}).scenario()
+    m = jq.evaluate(ctrl, params, scenario, seeds, stacked, cfg=sim)
+    ms = np.asarray(m.ms[:, :, 0][..., [0, 4, 5]], np.float64).sum(-1)  # (sets, seeds)
+    ch = np.nanmean(np.asarray(m.chattering[:, :, 0], np.float64), 1)  # (sets, 4) seed means
+    dv = np.asarray(m.diverged).sum(1)
+    rows[label] = (1e3 * np.sqrt(np.nanmean(ms, 1)), ch[:, 1:3] / ch[0, 1:3], dv)
+print(f"{'mission':<12}" + "".join(f"{n:>32}" for n in sets))
+for label, (rms, ratio, dv) in rows.items():
+    cells = [
+        f"{r:7.2f} mm u2/u3 {a:.2f}/{b:.2f} d{d}"
+        for r, (a, b), d in zip(rms, ratio, dv, strict=True)
+    ]
+    print(f"{label:<12}" + "".join(f"{c:>32}" for c in cells))
+
+# %% [markdown]
+# Each cell is the position RMS over the test window (root of the seed-mean square), the
+# seed-mean chattering of u2 / u3 against Table 2's on the same mission, and the number
+# of diverged seeds. Gains tuned on one mission and tested on another show how far a
+# tuning generalises; at the fast size of the test suite the numbers mean nothing.
 
 # %% [markdown]
 # Reading the result: the constraints are what keep the tuner honest, since better
