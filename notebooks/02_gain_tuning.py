@@ -382,6 +382,7 @@ if FAST:
     lem_cfg = jt.load_tune_config(
         "../sweeps/tune_smoke.toml",
         {
+            "budget": "2g",
             "reference": jt.load_tune_config("../sweeps/tune_lemniscate.toml").reference,
             "heldout": {**ptcm_cfg.heldout.model_dump(), "missions": {"helix": {"kind": "helix"}}},
         },
