@@ -197,6 +197,15 @@ BAD_SET_CONFIGS = {
 }
 
 
+BAD_SET_CONFIGS.update({
+    "missions bad label": ('[missions."a b"]\nkind = "helix"', "missions.a b"),
+    "missions bad kind": ('[missions.m]\nkind = "spiral"', "missions.m.kind"),
+    "missions bad period": (
+        '[missions.m]\nkind = "lemniscate"\nperiod = -2.0', "missions.m.period"
+    ),
+})  # fmt: skip
+
+
 def _bad(argv, field, out, capsys):
     assert main(["report", *map(str, argv), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
@@ -645,3 +654,37 @@ def test_gain_set_resume_and_reproduce_are_bit_identical(sets8, tmp_path):
     _ok(_report("--config", ref / "config.toml", "--out", again))
     assert (again / "config.toml").read_text() == (ref / "config.toml").read_text()
     assert _stable(again) == _stable(ref)
+
+
+LEM = {"kind": "lemniscate", "period": 10.0, "z0": 1.0, "psi": 0.1, "yaw_rate": 0.1}
+_LEM_TOML = "".join(f"{k} = {v!r}\n".replace("'", '"') for k, v in LEM.items())
+MISSIONS8 = PTCM8 + '[missions.helix]\nkind = "helix"\n[missions.lem]\n' + _LEM_TOML
+
+
+def test_missions_fly_the_same_seeds_on_each_reference(ptcm8, tmp_path):
+    """``[missions.<label>]``: each mission's chunk is bit for bit the chunk of a
+    single-mission report whose base flies that reference (``helix``: the base's own, the
+    ``ptcm8`` report; ``lem``: a report with ``[base.reference]`` the lemniscate), its
+    summary that report's, and the page has a section per mission with its ECDF."""
+    (tmp_path / "m.toml").write_text(MISSIONS8)
+    (tmp_path / "lem.toml").write_text(PTCM8 + "[base.reference]\n" + _LEM_TOML)
+    out, lem_out = tmp_path / "out", tmp_path / "lem"
+    _ok(_report("--config", tmp_path / "m.toml", "--out", out))
+    _ok(_report("--config", tmp_path / "lem.toml", "--out", lem_out))
+    rep = _stable(out)
+    assert set(rep["missions"]) == {"helix", "lem"}
+    assert rep["missions"]["lem"]["reference"] == LEM
+    for label, single in (("helix", ptcm8), ("lem", lem_out)):
+        a = np.load(out / "missions" / label / "chunks" / "chunk_00000.npz")
+        b = np.load(single / "chunks" / "chunk_00000.npz")
+        for k in ("m_rmse", "m_ms", "m_chattering", "m_diverged", "e"):
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{label} {k}")
+        want = {k: v for k, v in _stable(single)["sets"]["ptcm"].items()
+                if k not in ("worst", "envelope_seeds")}  # fmt: skip
+        assert rep["missions"][label]["sets"]["ptcm"] == want, label
+    assert rep["missions"]["lem"]["sets"] != rep["missions"]["helix"]["sets"]
+    html = (out / "report.html").read_text()
+    assert html.index("<h2>Missions</h2>") < html.index("<h2>Figures</h2>")
+    assert "Mission lem" in html and (out / "mission_lem.png").stat().st_size > 0
+    run = json.loads((out / "report.json").read_text())["run"]
+    assert run["chunks_run"] == 3 and run["chunks_skipped"] == 0

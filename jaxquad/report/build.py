@@ -180,6 +180,34 @@ def worst_list(res: dict, k: int) -> list[dict]:
     return out
 
 
+def sets_and_compare(cfg, results: dict) -> tuple[dict, dict]:
+    """``report.json``'s ``sets`` (each set's controller and :func:`summarise`) and
+    ``compare`` (each later set against the first, :func:`compare`) of ``results``."""
+    windows = cfg.sim_config().windows
+    sets, boots = {}, {}
+    for label, res in results.items():
+        boots[label] = {}
+        sets[label] = {"controller": res["controller"]}
+        sets[label].update(summarise(res, windows, cfg.report, boots[label]))
+    first, *rest = results
+    compared = {
+        lab: {"baseline": first}
+        | compare(results[first], results[lab], windows, cfg.report, (boots[first], boots[lab]))
+        for lab in rest
+    }
+    return sets, compared
+
+
+def missions_dict(cfg, missions: dict) -> dict:
+    """``report.json``'s ``missions``: per mission label its ``[reference]`` table and the
+    sets' summaries and paired comparisons on it (:func:`sets_and_compare`)."""
+    out = {}
+    for label, results in missions.items():
+        sets, compared = sets_and_compare(cfg, results)
+        out[label] = {"reference": cfg.missions[label], "sets": sets, "compare": compared}
+    return out
+
+
 def report_dict(cfg, base_cfg, results: dict, params: dict, env: dict, text: str):
     """``report.json`` but for its last key, ``run`` (what differs between two runs of one
     report: timings, date; the rest is bit-identical), which the caller adds once the run is
@@ -188,21 +216,11 @@ def report_dict(cfg, base_cfg, results: dict, params: dict, env: dict, text: str
     ``text``: the resolved config TOML."""
     sim = cfg.sim_config()
     family = cfg.disturbance_family()
-    sets, boots = {}, {}
+    sets, compared = sets_and_compare(cfg, results)
     for label, res in results.items():
-        boots[label] = {}
-        s = {"controller": res["controller"]}
-        s.update(summarise(res, sim.windows, cfg.report, boots[label]))
-        s["worst"] = worst_list(res, cfg.report.worst)
-        s["envelope_seeds"] = int((~np.asarray(res["metrics"]["diverged"], bool)).sum())
-        sets[label] = s
+        sets[label]["worst"] = worst_list(res, cfg.report.worst)
+        sets[label]["envelope_seeds"] = int((~np.asarray(res["metrics"]["diverged"], bool)).sum())
     labels = list(results)
-    first = labels[0]
-    compared = {
-        lab: {"baseline": first}
-        | compare(results[first], results[lab], sim.windows, cfg.report, (boots[first], boots[lab]))
-        for lab in labels[1:]
-    }
     windows = [window_label(w) for w in sim.windows]
     note = "" if len(windows) > 1 else f"T = {sim.duration:g} s <= 10 s: only the window [0, T]"
     if cfg.sets:

@@ -21,6 +21,7 @@ report on its own.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Annotated, Literal
@@ -35,6 +36,8 @@ from jaxquad.config.sections import Strict as _M
 from jaxquad.jobs.record import to_toml
 from jaxquad.plant.family import check_family
 from jaxquad.report.sets import (
+    _LABEL_RULE,
+    LABEL,
     GainSet,
     base_dump,
     gain_sets_from_flags,
@@ -43,7 +46,9 @@ from jaxquad.report.sets import (
 )
 from jaxquad.sim.closed_loop import SimConfig
 
-__all__ = ["ReportConfig", "load_report_config", "resolved_text", "SIMULATE_SECTIONS"]
+__all__ = [
+    "ReportConfig", "load_report_config", "mission_base", "resolved_text", "SIMULATE_SECTIONS",
+]  # fmt: skip
 
 #: the top-level tables of a simulate TOML (``docs/configuration.md``)
 SIMULATE_SECTIONS = {"sim", "plant", "disturbance", "reference", "ptcm", "cmtc", "design"}
@@ -83,6 +88,9 @@ class ReportConfig(JobSections, _M):
     report: Presentation = Presentation()
     # gain sets of one controller, compared on the same seeds (first: the baseline)
     sets: list[GainSet] = []
+    # more missions the compared sets (or controllers) fly, on the same seeds: label -> a
+    # [reference] table as in a simulate config; the page gets a section per mission
+    missions: dict[str, dict] | None = None
 
     def sim_config(self) -> SimConfig:
         """The Monte Carlo rollout: default windows [0, T] and [10, T] (T > 10), the error
@@ -118,7 +126,28 @@ def _validate(data: dict, root: Path | None) -> tuple[ReportConfig, Config]:
     except (TypeError, ValueError) as err:
         _fail("family", str(err).splitlines()[0])
     resolve_sets(cfg, base_cfg, root)
+    for label, section in (cfg.missions or {}).items():
+        if not re.fullmatch(LABEL, label):
+            _fail(f"missions.{label}", f"a mission label is {_LABEL_RULE}")
+        if isinstance(section.get("path"), str) and root is not None:
+            if not Path(section["path"]).is_absolute():  # a file mission: from the config's folder
+                section["path"] = str(Path(root) / section["path"])
+        mission_base(cfg, base_cfg, label)
     return cfg, base_cfg
+
+
+def mission_base(cfg: ReportConfig, base_cfg: Config, label: str) -> Config:
+    """The base flying mission ``label``: its ``[reference]`` replaced by the mission's
+    (X(0) the mission's own unless it gives ``x0``), the report's dtype; a problem is a
+    :class:`ConfigError` naming ``missions.<label>.<key>``."""
+    data = {**base_dump(base_cfg), "reference": cfg.missions[label], "sim": {"dt": cfg.sim.dt}}
+    try:
+        out = parse_config(data)
+    except ConfigError as err:
+        msg = str(err).replace("config field 'reference", f"config field 'missions.{label}", 1)
+        raise ConfigError(msg) from None
+    out.sim.dtype = cfg.sim.dtype
+    return out
 
 
 def _nominal(base_cfg: Config):

@@ -299,6 +299,20 @@ def _figure(key: str, png: bytes, caption: str) -> str:
     return f"<figure>{_img(png, key)}<figcaption>{_e(caption)}</figcaption></figure>"
 
 
+def _missions(report: dict, images: dict) -> str:
+    """One section per mission: its reference table, the summary block of the sets flying it
+    (:func:`_headline`, the same seeds) and its ECDF."""
+    out = ["<h2>Missions</h2><p>The same seeds, gain sets and horizon on each mission below "
+           "(the summary above flies the base's reference).</p>"]  # fmt: skip
+    for label, m in report["missions"].items():
+        ref = ", ".join(f"{_e(k)} = {_e(json.dumps(v))}" for k, v in m["reference"].items())
+        out.append(f"<h3>Mission {_e(label)}</h3><p><code>[reference]</code> {ref}</p>")
+        out.append(_headline({**report, "sets": m["sets"], "compare": m["compare"]}))
+        if f"mission_{label}" in images:
+            out.append(_figure(f"mission_{label}", *images[f"mission_{label}"]))
+    return "".join(out)
+
+
 def render(report: dict, images: dict[str, tuple[bytes, str]]) -> str:
     """The page; ``images[name] = (png bytes, caption)`` in display order (``ecdf_position``
     goes into the summary)."""
@@ -318,9 +332,12 @@ def render(report: dict, images: dict[str, tuple[bytes, str]]) -> str:
     parts.append("<h2>Summary</h2>" + _headline(report))
     if "ecdf_position" in images:
         parts.append(_figure("ecdf_position", *images["ecdf_position"]))
+    missions = report.get("missions", {})
+    if missions:
+        parts.append(_missions(report, images))
     parts.append("<h2>Figures</h2>")
     for key, (png, caption) in images.items():
-        if key != "ecdf_position":
+        if key != "ecdf_position" and key.removeprefix("mission_") not in missions:
             parts.append(_figure(key, png, caption))
     parts.append("<h2>Tables</h2>")
     parts.append(

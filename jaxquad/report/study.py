@@ -8,7 +8,8 @@ gain set or controller, :func:`jaxquad.tables.write_parquet`), ``ecdf_position.p
 ``ecdf_<window>.png``, ``paired_position.png`` (two sets or more),
 ``envelope_position.png``, ``envelope_attitude.png``, ``worst_<set>.png``, ``config.toml``
 (the resolved config: ``jaxquad report --config DIR/config.toml`` reruns it), ``chunks/``
-(what ``--resume`` reads).
+(what ``--resume`` reads); with ``missions``, ``mission_<label>.png`` and
+``missions/<label>/chunks/``.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from jaxquad.jobs.files import atomic_write, json_safe, png_bytes
 from jaxquad.jobs.outdir import prepare_job
 from jaxquad.jobs.record import environment
 from jaxquad.report import build, figures_mc, html, montecarlo
+from jaxquad.report.config import mission_base
 from jaxquad.report.sets import entries
 from jaxquad.tables import write_parquet
 
@@ -35,7 +37,8 @@ __all__ = ["OWNED", "prepare", "figures", "worst_figures", "write", "run"]
 #: files a report owns in DIR besides ``chunks/`` (``--force`` removes these, nothing else)
 OWNED = ("report.html", "report.json", "config.toml", "envelope_position.png",
          "envelope_attitude.png")  # fmt: skip
-OWNED_GLOBS = ("ecdf_*.png", "worst_*.png", "paired_*.png", "seeds_*.csv", "seeds_*.parquet")
+OWNED_GLOBS = ("ecdf_*.png", "worst_*.png", "paired_*.png", "seeds_*.csv", "seeds_*.parquet",
+               "mission_*.png", "missions/*/chunks/*.npz")  # fmt: skip
 
 
 def prepare(out: Path, text: str, force: bool) -> None:
@@ -90,6 +93,22 @@ def figures(cfg, results: dict) -> dict[str, tuple[bytes, str]]:
             png_bytes(fig, dpi=100),
             f"{kind.capitalize()} errors e = X_d - X over time: median and 5-95 % band over every "
             f"healthy seed, traces recorded in the Monte Carlo itself at {hz:g} Hz.",
+        )
+    return out
+
+
+def mission_figures(cfg, missions: dict) -> dict[str, tuple[bytes, str]]:
+    """``{mission_<label>: (png, caption)}``: the ECDF of the position RMS of every set on
+    each mission (the page shows it in that mission's section)."""
+    windows = cfg.sim_config().windows
+    out = {}
+    for label, results in missions.items():
+        fig = figures_mc.position_ecdf_figure(_healthy_columns(results, windows), windows)
+        fig.suptitle(f"mission {label}")
+        out[f"mission_{label}"] = (
+            png_bytes(fig, dpi=100),
+            f"Mission {label}: empirical CDF of the 3-D position RMS over the healthy seeds, "
+            "per window, every compared set on the same seeds.",
         )
     return out
 
@@ -154,6 +173,14 @@ def run(
                     for n in names}  # fmt: skip
         stats = montecarlo.run_chunks(cfg, base_cfg, out, fingerprint, progress)
         results = montecarlo.collect(cfg, out)
+        missions = {}
+        for label in cfg.missions or {}:  # the same chunks, seeds and sets on each mission
+            mdir = out / "missions" / label
+            mbase = mission_base(cfg, base_cfg, label)
+            more = montecarlo.run_chunks(cfg, mbase, mdir, fingerprint, progress)
+            stats = {k: stats[k] + more[k] for k in stats if k != "env_steps_per_s"}
+            stats["env_steps_per_s"] = stats["env_steps"] / max(stats["run_s"], 1e-9)
+            missions[label] = montecarlo.collect(cfg, mdir)
         t1 = time.perf_counter()
         runs = [
             run_pool.submit(resimulate, programs[n], {
@@ -168,6 +195,9 @@ def run(
         env = environment()
         command = env.pop("command")
         report = build.report_dict(cfg, base_cfg, results, params, env, text)
+        if missions:
+            report["missions"] = build.missions_dict(cfg, missions)
+            images.update(mission_figures(cfg, missions))
         windows = cfg.sim_config().windows
         tables = {lab: build.seed_table(lab, r, windows) for lab, r in results.items()}
         worst, resim_s = {}, []
