@@ -5,7 +5,8 @@ With no config the default problem is tuned (docs/tuning.md): the controller's s
 learning rates on all axes, separable CMA-ES, 40 generations. Outputs (atomic): ``gains.toml`` (a
 ``[ptcm]``/``[cmtc]`` fragment for ``jaxquad simulate --config``), ``history.csv``,
 ``validation.csv``, ``timings.csv``, ``progress.png``, ``heldout.json``,
-``heldout_seeds.csv``, ``heldout.png``, ``checkpoint.pkl``. An existing non-empty DIR is an
+``heldout_seeds.csv``, ``heldout.png`` (with test missions ``heldout_missions.csv`` and
+``heldout_<mission>.png``), ``checkpoint.pkl``. An existing non-empty DIR is an
 error without ``--resume``; bad configuration exits 2 before anything is written.
 """
 
