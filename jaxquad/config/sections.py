@@ -16,6 +16,7 @@ from jaxquad.sim.closed_loop import SimConfig
 
 __all__ = [
     "Strict", "Seeds", "Sim", "JobSections", "FieldError", "merge", "base_data", "base_config",
+    "with_reference", "absolute_path",
 ]  # fmt: skip
 
 NonNeg = Annotated[int, Field(ge=0)]
@@ -124,3 +125,24 @@ def base_config(cfg, root: Path | None = None) -> Config:
         raise ConfigError(f"base: {err}") from None
     base_cfg.sim.dtype = cfg.sim.dtype
     return base_cfg
+
+
+def absolute_path(section: dict | None, root: Path | None) -> None:
+    """A ``kind = "file"`` mission's relative ``path``, made relative to ``root`` (the folder
+    of the job file that names it), in place."""
+    if root is not None and isinstance(section, dict) and isinstance(section.get("path"), str):
+        if not Path(section["path"]).is_absolute():
+            section["path"] = str(Path(root) / section["path"])
+
+
+def with_reference(data: dict, reference: dict | None, field: str, root: Path | None = None):
+    """The simulate :class:`~jaxquad.config.Config` of the mapping ``data`` with its
+    ``[reference]`` replaced by ``reference`` (``None``: kept; X(0) the mission's own unless
+    it gives ``x0``); an error names the field as ``<field>.<key>`` instead of
+    ``reference.<key>``."""
+    data = dict(data) if reference is None else {**data, "reference": reference}
+    try:
+        return parse_config(data, root)
+    except ConfigError as err:
+        msg = str(err).replace("config field 'reference", f"config field '{field}", 1)
+        raise ConfigError(msg) from None

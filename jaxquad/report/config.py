@@ -30,7 +30,15 @@ from pydantic import Field, ValidationError
 
 from jaxquad.config import parse_config, read_toml
 from jaxquad.config.schema import Config, ConfigError, format_error
-from jaxquad.config.sections import FieldError, JobSections, Seeds, base_config, merge
+from jaxquad.config.sections import (
+    FieldError,
+    JobSections,
+    Seeds,
+    absolute_path,
+    base_config,
+    merge,
+    with_reference,
+)
 from jaxquad.config.sections import Sim as _SweepSim
 from jaxquad.config.sections import Strict as _M
 from jaxquad.jobs.record import to_toml
@@ -129,23 +137,16 @@ def _validate(data: dict, root: Path | None) -> tuple[ReportConfig, Config]:
     for label, section in (cfg.missions or {}).items():
         if not re.fullmatch(LABEL, label):
             _fail(f"missions.{label}", f"a mission label is {_LABEL_RULE}")
-        if isinstance(section.get("path"), str) and root is not None:
-            if not Path(section["path"]).is_absolute():  # a file mission: from the config's folder
-                section["path"] = str(Path(root) / section["path"])
+        absolute_path(section, root)
         mission_base(cfg, base_cfg, label)
     return cfg, base_cfg
 
 
 def mission_base(cfg: ReportConfig, base_cfg: Config, label: str) -> Config:
-    """The base flying mission ``label``: its ``[reference]`` replaced by the mission's
-    (X(0) the mission's own unless it gives ``x0``), the report's dtype; a problem is a
-    :class:`ConfigError` naming ``missions.<label>.<key>``."""
-    data = {**base_dump(base_cfg), "reference": cfg.missions[label], "sim": {"dt": cfg.sim.dt}}
-    try:
-        out = parse_config(data)
-    except ConfigError as err:
-        msg = str(err).replace("config field 'reference", f"config field 'missions.{label}", 1)
-        raise ConfigError(msg) from None
+    """The base flying mission ``label`` (:func:`jaxquad.config.sections.with_reference`),
+    the report's dtype; a problem names ``missions.<label>.<key>``."""
+    data = {**base_dump(base_cfg), "sim": {"dt": cfg.sim.dt}}
+    out = with_reference(data, cfg.missions[label], f"missions.{label}")
     out.sim.dtype = cfg.sim.dtype
     return out
 

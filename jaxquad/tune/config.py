@@ -21,11 +21,11 @@ from jaxquad.config.schema import (
     ConfigError,
     format_error,
     load_config,
-    parse_config,
     read_toml,
 )
 from jaxquad.config.sections import FieldError as _Field
 from jaxquad.config.sections import Strict as _M
+from jaxquad.config.sections import absolute_path, with_reference
 from jaxquad.control.params import AXES
 from jaxquad.jobs.record import drop_none, to_toml
 from jaxquad.plant.family import DisturbanceFamily, check_family
@@ -319,23 +319,11 @@ def missions(cfg: TuneConfig) -> dict[str, dict]:
 def mission_config(cfg: TuneConfig, reference: dict | None, field: str = "reference") -> Config:
     """The simulate :class:`~jaxquad.config.Config` of ``base_config`` with its
     ``[reference]`` replaced by ``reference`` (``None``: kept) and the tuner's dtype and
-    step; an error names the field as ``field.<key>``."""
+    step (:func:`jaxquad.config.sections.with_reference`)."""
     data = {} if cfg.base_config is None else read_toml(cfg.base_config)
-    if reference is not None:
-        data["reference"] = reference
     data["sim"] = {**data.get("sim", {}), "dtype": cfg.dtype, "dt": cfg.train.dt}
-    try:
-        return parse_config(data, None if cfg.base_config is None else Path(cfg.base_config).parent)
-    except ConfigError as err:
-        msg = str(err).replace("config field 'reference", f"config field '{field}", 1)
-        raise ConfigError(msg) from None
-
-
-def _absolute_paths(section: dict | None, root: Path) -> None:
-    """A ``kind = "file"`` mission's relative ``path``, read from the tune file's folder."""
-    if isinstance(section, dict) and isinstance(section.get("path"), str):
-        if not Path(section["path"]).is_absolute():
-            section["path"] = str(root / section["path"])
+    root = None if cfg.base_config is None else Path(cfg.base_config).parent
+    return with_reference(data, reference, field, root)
 
 
 def load_tune_config(path: str | Path | None, overrides: dict | None = None) -> TuneConfig:
@@ -352,9 +340,9 @@ def load_tune_config(path: str | Path | None, overrides: dict | None = None) -> 
             base = root / base
         load_config(base)  # validate now (ConfigError names its field)
         cfg.base_config = str(base)
-    _absolute_paths(cfg.reference, root)
+    absolute_path(cfg.reference, root)
     mission_config(cfg, cfg.reference)
     for label, section in missions(cfg).items():
-        _absolute_paths(section, root)
+        absolute_path(section, root)
         mission_config(cfg, section, f"heldout.missions.{label}")
     return cfg
