@@ -32,7 +32,9 @@ def main(argv=None) -> None:
     ap.add_argument("--runs", type=int, default=1024)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--rounds", type=int, default=15)
-    ap.add_argument("--reference", default="lemniscate,waypoints,lemniscate_family,waypoints_family")
+    ap.add_argument(
+        "--reference", default="lemniscate,waypoints,lemniscate_family,waypoints_family"
+    )
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     refs = ["helix"] + [r for r in a.reference.split(",") if r and r != "helix"]
