@@ -267,7 +267,7 @@ def test_example_tune_configs_parse(path):
 
 def test_the_default_problem():
     cfg = parse_tune_config({})
-    assert (cfg.controller, cfg.method, cfg.budget) == ("ptcm", "cmaes", "40g")
+    assert (cfg.controller, cfg.method, cfg.budget) == ("ptcm", "cmaes", "80g")
     assert list(cfg.variables) == ["lam", "gamma_f", "gamma_eta", "gamma_alpha", "gamma_mu"]
     assert parse_tune_config({"controller": "cmtc"}).variables == {
         f: "all" for f in ("lam", "gamma_f", "alpha", "beta")

@@ -105,7 +105,7 @@ class Validation(_M):
     duration: Pos = 80.0
     window: Pair = [10.0, 80.0]
     scale: Pos = 1.2
-    every: PosInt = 5  # generations between validations
+    every: PosInt = 1  # generations between validations (1: the pick sees every generation)
     # the robustness screen of the pick: the feasible validated sets, best first, on this
     # many more seeds at x scale (no divergence, no per-seed ratio above max_seed_ratio);
     # the first that passes is the result. 0: off
@@ -161,7 +161,7 @@ class Hybrid(_M):
 class TuneConfig(_M):
     controller: Literal["ptcm", "cmtc"] = "ptcm"
     method: Literal["cmaes", "gradient", "random", "hybrid"] = "cmaes"
-    budget: str = "40g"  # generations ("40g": not tied to CPU speed) or wall clock ("10m")
+    budget: str = "80g"  # generations ("80g": not tied to CPU speed) or wall clock ("10m")
     dtype: Literal["float32", "float64"] = "float32"
     seed: NonNeg = 0  # rng of the strategy
     base_config: str | None = None  # simulate config (plant, design, the base gains)
@@ -284,7 +284,7 @@ _BUDGET = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(s|m|h|g)\s*$")
 def parse_budget(text: str) -> tuple[str, float]:
     """``("seconds", x)`` or ``("generations", n)`` of a budget string: ``"90s"``,
     ``"10m"``, ``"1.5h"`` (wall clock, compilation and the test evaluation included) or
-    ``"40g"`` (generations: the same result on every machine)."""
+    ``"80g"`` (generations: the same result on every machine)."""
     m = _BUDGET.match(str(text))
     if m is None:
         raise ValueError(f"{text!r}: give a number and a unit, s / m / h (wall clock) or g")
