@@ -24,7 +24,7 @@ import numpy as np
 
 def main(argv=None) -> None:
     from jaxquad import batch as engine
-    from jaxquad.batch.bench import REFERENCES, _setup
+    from jaxquad.batch.bench import REFERENCES, setup
     from jaxquad.plant.family import DisturbanceFamily
     from jaxquad.sim.closed_loop import SimConfig
 
@@ -46,7 +46,7 @@ def main(argv=None) -> None:
     seeds = np.arange(a.runs)
     jobs = {}
     for r in refs:
-        ctrl, params, scenario = _setup("ptcm", jnp.float32, r)
+        ctrl, params, scenario = setup("ptcm", jnp.float32, r)
         kw = dict(cfg=cfg, scenario=scenario, progress=False, dtype=jnp.float32)
         first = engine.run(ctrl, params, None, seeds, family=DisturbanceFamily(), **kw)
         jobs[r] = (ctrl, params, kw)

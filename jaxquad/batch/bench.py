@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["bench_one", "run", "main_devices", "REFERENCES"]
+__all__ = ["bench_one", "run", "main_devices", "setup", "REFERENCES"]
 
 #: the references of ``jaxquad bench --reference``: ``[reference]`` tables
 #: (:mod:`jaxquad.config.reference`), missions of the paper's size and speed
@@ -62,7 +62,7 @@ def _peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _setup(controller: str, dtype, reference: str = "helix"):
+def setup(controller: str, dtype, reference: str = "helix"):
     """``(controller, params, scenario)``; the scenario is None (the engine's default, the
     paper's) for the helix."""
     from jaxquad.config import parse_config
@@ -93,7 +93,7 @@ def bench_one(
     from jaxquad.plant.family import DisturbanceFamily
     from jaxquad.sim.closed_loop import SimConfig
 
-    ctrl, params, scenario = _setup(controller, dtype, reference)
+    ctrl, params, scenario = setup(controller, dtype, reference)
     cfg = SimConfig(dt=dt, duration=steps * dt, windows=((0.0, steps * dt),), decimate=0)
     family = DisturbanceFamily()
     kw = dict(
