@@ -669,7 +669,52 @@ def test_the_pick_is_the_best_set_feasible_on_validation():
     # validation draws: 16 seeds twice (nominal, x 1.2), 2 sets a call; training: 16 draws
     # over 20 s and 4 + 2 (replay) over the validation horizon; the screen: 4 sets x 64 seeds
     assert ("validation", 2, 32) in fake.calls and ("train", 6, 16) in fake.calls
-    assert ("validation", 6, 6) in fake.calls and ("validation", 4, 64) in fake.calls
+    # the screen: 4 sets x (64 nominal + 192 x 1.2) draws
+    assert ("validation", 6, 6) in fake.calls and ("validation", 4, 256) in fake.calls
+
+
+class _ScreenProblem(_FakeProblem):
+    """:class:`_FakeProblem` whose u2 chatters 3 % more on the screen's nominal draws (seeds
+    1 000 016+ at scale 1) than on the validation seeds: a set that meets the seed-mean
+    limit on validation with less than 1 % to spare fails it on the screen."""
+
+    def forward(self, thetas, seeds, scales, section="train", chunk=None):
+        m, b = super().forward(thetas, seeds, scales, section, chunk)
+        on_screen = (seeds >= 1_000_016) & (np.asarray(scales) == 1.0)
+        m["chattering"] = m["chattering"].copy()
+        m["chattering"][:, on_screen, :, 1] *= 1.03
+        return m, b
+
+
+def test_the_screen_rechecks_the_seed_mean_limit_on_fresh_seeds():
+    """The winner's curse of picking the best of many sets on 16 validation seeds: the
+    screen re-checks every constraint on its own seeds, so the validation favourites whose
+    u2 ratio is above 1.02 / 1.03 fail there, and the pick is the best set that is not."""
+    cfg = parse_tune_config({"budget": "12g", "cmaes": {"popsize": 6}, "heldout": {"seeds": 0}})
+    res = run_study(cfg, _ScreenProblem())
+    val = res.validated
+    order = sorted((i for i, v in enumerate(val) if v["feasible"]), key=lambda i: val[i]["f"])
+    assert res.picked >= 0 and res.picked != order[0]
+    for i in order[: order.index(res.picked)]:  # screened before the pick: all failed it
+        sc = val[i].get("screen")
+        if sc is not None:  # (a set validated twice is screened once)
+            assert not sc["passed"] and "u2 seed-mean ratio" in sc["fails"]
+            assert sc["ratio"][1] == pytest.approx(1.03 * val[i]["ratio_u2"], rel=1e-12)
+            assert 1.03 * val[i]["ratio_u2"] > 1.02
+    sc = val[res.picked]["screen"]
+    assert sc["passed"] and sc["fails"] == "" and sc["diverged"] == 0
+    assert sc["ratio"][1] == pytest.approx(1.03 * val[res.picked]["ratio_u2"], rel=1e-12)
+    assert sc["ratio"][1] <= 1.02
+    # without the screen, or with no nominal screen draw, the pick is the validation favourite
+    for v in ({"screen_seeds": 0}, {"screen_nominal": 0}):
+        bare = parse_tune_config(
+            {"budget": "12g", "cmaes": {"popsize": 6}, "heldout": {"seeds": 0}, "validation": v}
+        )
+        res = run_study(bare, _ScreenProblem())
+        assert res.picked == order[0], v
+        if v.get("screen_nominal") == 0:
+            sc = res.validated[res.picked]["screen"]
+            assert sc["passed"] and sc["fails"] == "" and np.isnan(sc["ratio"][1])
 
 
 def test_no_feasible_set_gives_the_base_gains():

@@ -103,7 +103,7 @@ def run(args) -> int:
     print(f"{r.generations} generations ({r.stopped}), {len(r.validated)} validated sets")
     n_fail = sum(not v["feasible"] for v in r.validated)
     n_screen = sum("screen" in v and not v["screen"]["passed"] for v in r.validated)
-    print(f"  {n_fail} failed a validation limit, {n_screen} failed the stress screen")
+    print(f"  {n_fail} failed a validation limit, {n_screen} failed the screen")
     if r.picked >= 0:
         v, lim = r.validated[r.picked], 1 + cfg.objective.tolerance
         ratios = "/".join(f"{v[f'ratio_{u}']:.3f}" for u in cfg.objective.constrained)

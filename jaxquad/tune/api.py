@@ -21,7 +21,8 @@ VALIDATION_FIXED = (
 #: validation.csv: the validated numbers, the verdicts, the screen's, then the gains
 VALIDATION_COLUMNS = (
     *VALIDATION_FIXED, "picked", "fails",
-    "screen_passed", "screen_diverged", "screen_worst_u2", "screen_worst_u3", "screen_worst_u4",
+    "screen_passed", "screen_diverged", "screen_ratio_u2", "screen_ratio_u3", "screen_ratio_u4",
+    "screen_worst_u2", "screen_worst_u3", "screen_worst_u4", "screen_fails",
 )  # fmt: skip
 
 
@@ -113,9 +114,10 @@ def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals, by_missio
     for i, v in enumerate(res.validated):
         row = [v[c] for c in VALIDATION_FIXED]
         sc = v.get("screen")
-        scr = [-1, -1, *[float("nan")] * 3]
+        scr = [-1, -1, *[float("nan")] * 6, ""]
         if sc is not None:
-            scr = [int(sc["passed"]), sc["diverged"], *sc["worst"][1:]]
+            scr = [int(sc["passed"]), sc["diverged"], *sc["ratio"][1:], *sc["worst"][1:]]
+            scr.append(sc["fails"])
         vrows.append(row + [i == res.picked, v["fails"], *scr, *np.exp(v["theta"])])
     outputs.write_table(
         out / "validation.csv",

@@ -106,10 +106,13 @@ class Validation(_M):
     window: Pair = [10.0, 80.0]
     scale: Pos = 1.2
     every: PosInt = 1  # generations between validations (1: the pick sees every generation)
-    # the robustness screen of the pick: the feasible validated sets, best first, on this
-    # many more seeds at x scale (no divergence, no per-seed ratio above max_seed_ratio);
-    # the first that passes is the result. 0: off
+    # the screen of the pick: the feasible validated sets, best first, against every
+    # constraint again on seeds the pick was not chosen on: no divergence and max_seed_ratio
+    # on screen_seeds more seeds at x scale, the seed-mean limit on the first screen_nominal
+    # of them (at most all) flown nominal. The first set that meets them is the result.
+    # 0: off (docs/tuning.md, "The screen checks every constraint again")
     screen_seeds: NonNeg = 64
+    screen_nominal: NonNeg = 64
     screen_candidates: PosInt = 24  # at most this many are screened (in chunks of 4)
 
 

@@ -69,7 +69,8 @@ def assess(metrics, base, nominal, stressed, obj, window: int = 0) -> Assessment
     """Assess gain sets from their metrics (leaves (P, S, ...)) and the base gains' on the
     same draws (leaves (S, ...)). ``nominal``, ``stressed`` (S,) bool masks of the draws
     that enter the seed-mean constraint and the per-seed one; ``obj`` the
-    ``[objective]`` section."""
+    ``[objective]`` section. With no nominal draw there is no seed-mean constraint
+    (``ratio`` and ``rms`` nan)."""
     ms = np.asarray(metrics["ms"], np.float64)[:, :, window][..., POS].sum(-1)  # (P, S)
     ch = np.asarray(metrics["chattering"], np.float64)[:, :, window]  # (P, S, 4)
     dv = np.asarray(metrics["diverged"], bool)
@@ -79,17 +80,20 @@ def assess(metrics, base, nominal, stressed, obj, window: int = 0) -> Assessment
     cons[[int(u[1]) - 1 for u in obj.constrained]] = True
     f = np.log(np.maximum(risk(ms, obj.risk, obj.alpha), _TINY))
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = ch[:, nominal].mean(1) / ch0[nominal].mean(0)
+        if nominal.any():
+            ratio = ch[:, nominal].mean(1) / ch0[nominal].mean(0)
+        else:  # no nominal draw: ratio and rms nan
+            ratio = np.full(ch.shape[::2], np.nan)
         per_seed = np.where(ch0 > 0, ch / ch0, np.where(ch > 0, np.inf, 1.0))
     both = (~dv & ~dv0)[..., None] & stressed[None, :, None]
     worst = np.where(both, per_seed, 0.0).max(1) if ch.shape[1] else np.zeros(ch.shape[::2])
     with np.errstate(divide="ignore"):
         g = np.log(np.where(np.isfinite(ratio), ratio, np.inf)) - np.log1p(obj.tolerance)
         w = np.log(np.maximum(worst, _TINY)) - np.log(obj.max_seed_ratio)
-    g, w = np.where(cons, g, -np.inf), np.where(cons, w, -np.inf)
+    g, w = np.where(cons & nominal.any(), g, -np.inf), np.where(cons, w, -np.inf)
     violation = np.maximum(g, 0).sum(1) + np.maximum(w, 0).sum(1) + dv.sum(1)
     violation = np.where(np.isfinite(violation), violation, 1e30)
-    rms = np.sqrt(ms[:, nominal].mean(1))
+    rms = np.sqrt(ms[:, nominal].mean(1)) if nominal.any() else np.full(len(ms), np.nan)
     return Assessment(f, ratio, worst, dv.sum(1), violation, rms)
 
 

@@ -73,7 +73,7 @@ def progress_figure(
     path: Path, history: list, validated: list, space, base, limit, picked: int = -1
 ) -> None:
     """What a run did and what bound it: the training risk per generation and every
-    validated set's (filled: feasible, open: a limit failed, x: failed the stress screen,
+    validated set's (filled: feasible, open: a limit failed, x: failed the screen,
     star: the pick); each constrained input's
     validation chattering ratio against its limit; the favourite's gains / base, one panel
     per field with its axes labelled."""
@@ -97,7 +97,7 @@ def progress_figure(
         ax1.plot(vg[~ok], vf[~ok], "o", mfc="none", color="C3", label="validation, a limit fails")
         scr = np.array([("screen" in v) and not v["screen"]["passed"] for v in validated])
         if scr.any():
-            ax1.plot(vg[scr], vf[scr], "x", color="k", ms=8, label="failed the stress screen")
+            ax1.plot(vg[scr], vf[scr], "x", color="k", ms=8, label="failed the screen")
         if picked >= 0:
             ax1.plot(vg[picked], vf[picked], "*", color="gold", mec="k", ms=14, label="the pick")
         for j, (u, lim) in enumerate(limit.items()):

@@ -10,10 +10,10 @@ sets when last run (:func:`update_hard`). Every ``validation.every`` generations
 strategy's favourite and the best feasible set of that generation are evaluated on the
 fixed validation draws (``validation.seeds`` seeds, nominal and with the amplitudes x
 ``validation.scale``, over the validation horizon). The feasible validated sets, best
-first, go through the robustness screen (:func:`screen`); the first that passes is the
-result (the base gains if none does): every choice is made on training or validation
-draws. The test seeds (``heldout``) are only evaluated after the pick
-(:mod:`jaxquad.tune.heldout`).
+first, go through the screen (:func:`screen`: every constraint again, on more validation
+seeds the pick was not chosen on); the first that passes is the result (the base gains if
+none does): every choice is made on training or validation draws. The test seeds
+(``heldout``) are only evaluated after the pick (:mod:`jaxquad.tune.heldout`).
 
 Budget: ``"Ng"`` runs N generations (the same result on every machine); a wall-clock
 budget stops before the next generation would end past it, keeping time for the final
@@ -114,7 +114,7 @@ def failures(cfg, a: Assessment, k: int) -> str:
     o, out = cfg.objective, []
     for j in cfg.constrained_inputs:
         r = a.ratio[k, j]
-        if not r <= 1 + o.tolerance:
+        if not (np.isnan(r) or r <= 1 + o.tolerance):  # (nan: no nominal draw)
             out.append(f"u{j + 1} seed-mean ratio {r:.4f} > {1 + o.tolerance:.4g}")
         w = a.worst[k, j]
         if not w <= o.max_seed_ratio:
@@ -125,23 +125,28 @@ def failures(cfg, a: Assessment, k: int) -> str:
 
 
 def screen_draws(cfg):
-    """Seeds and scales of the robustness screen: ``validation.screen_seeds`` seeds after
-    the validation seeds, all at ``validation.scale``."""
+    """Seeds, scales, nominal and stressed masks of the screen: the
+    ``validation.screen_seeds`` seeds after the validation seeds at ``validation.scale``,
+    and the first ``validation.screen_nominal`` of them (at most all) once more nominal."""
     v = cfg.validation
-    seeds = v.seed_start + v.seeds + np.arange(v.screen_seeds, dtype=np.int32)
-    return seeds, np.full(len(seeds), v.scale)
+    s = v.seed_start + v.seeds + np.arange(v.screen_seeds, dtype=np.int32)
+    n = min(v.screen_nominal, v.screen_seeds)
+    scales = np.r_[np.ones(n), np.full(len(s), v.scale)]
+    nominal = scales == 1.0
+    nominal[n:] = False  # (validation.scale = 1: the stressed draws are not nominal ones)
+    return np.r_[s[:n], s], scales, nominal, ~nominal
 
 
 def screen(cfg, problem, validated: list, order: list, chunk: int) -> int:
-    """The robustness screen: the feasible validated sets in ``order`` (best first, at most
+    """The screen of the pick: the feasible validated sets in ``order`` (best first, at most
     ``validation.screen_candidates``; a set validated twice is screened once), four at a
-    time, on :func:`screen_draws`; a set passes when it diverges on none and chatters on
-    no draw more than ``max_seed_ratio`` x the base gains on a constrained input. Returns
-    the row of ``validated`` that passes first (-1: none); every screened row gets a
-    ``screen`` entry (passed, diverged, worst ratio per input)."""
-    seeds, scales = screen_draws(cfg)
-    stressed = np.ones(len(seeds), bool)
-    cons = list(cfg.constrained_inputs)
+    time, on :func:`screen_draws`, seeds the pick was not chosen on. A set passes when it
+    meets every constraint of the problem there, as on validation: the seed-mean chattering
+    limit on the nominal draws (none: not checked), the per-seed ``max_seed_ratio`` on the
+    stressed ones, no divergence. Returns the row of ``validated`` that passes first (-1:
+    none); every screened row gets a ``screen`` entry (passed, diverged, seed-mean and worst
+    stressed ratio per input, the limits failed)."""
+    seeds, scales, nominal, stressed = screen_draws(cfg)
     seen, todo = set(), []
     for i in order:
         key = validated[i]["theta"].tobytes()
@@ -154,18 +159,16 @@ def screen(cfg, problem, validated: list, order: list, chunk: int) -> int:
         thetas = [validated[i]["theta"] for i in rows]
         thetas += [thetas[-1]] * (4 - len(thetas))  # one program: four sets a call
         m, b = problem.forward(np.stack(thetas), seeds, scales, "validation", chunk)
-        a = assess(m, b, stressed, stressed, cfg.objective)
+        a = assess(m, b, nominal, stressed, cfg.objective)
         for k, i in enumerate(rows):
-            worst = a.worst[k]
-            passed = bool(
-                a.diverged[k] == 0 and np.all(worst[cons] <= cfg.objective.max_seed_ratio)
-            )
             validated[i]["screen"] = {
-                "passed": passed,
+                "passed": bool(a.feasible[k]),
                 "diverged": int(a.diverged[k]),
-                "worst": [float(w) for w in worst],
+                "ratio": [float(r) for r in a.ratio[k]],
+                "worst": [float(w) for w in a.worst[k]],
+                "fails": failures(cfg, a, k),
             }
-            if passed:
+            if a.feasible[k]:
                 return i
     return -1
 
@@ -235,7 +238,8 @@ def run_study(
         h = cfg.heldout
         v = cfg.validation
         test = 2 * h.seeds * (1 + len(h.scales)) * h.duration
-        scr = 5 * v.screen_seeds * v.duration * min(2, -(-v.screen_candidates // 4))  # 2 chunks
+        scr = 5 * (v.screen_seeds + min(v.screen_nominal, v.screen_seeds)) * v.duration
+        scr *= min(2, -(-v.screen_candidates // 4))  # 2 calls
         lanes = (test + scr) / (3 * len(vs) * v.duration)
         return 1.3 * per_val * (1 + lanes) + 8.0  # 30 %: calls vary; 8 s: the outputs
 
