@@ -226,6 +226,7 @@ def test_resume_refuses_another_configuration(smoke_run, tmp_path, capsys):
         ({"train": {"scales": [1.0, 2.0]}}, "train.scales"),  # m(t) <= 0
         ({"validation": {"scale": 1.7}}, "validation.scale"),  # m(t) <= 0
         ({"validation": {"every": 0}}, "validation.every"),
+        ({"validation": {"screen_confidence": 1.0}}, "validation.screen_confidence"),
         ({"validation": {"seed_start": 1001}}, "validation.seed_start"),
         ({"heldout": {"seed_start": 100001}}, "heldout.seed_start"),
         ({"heldout": {"scales": [2.0]}}, "heldout.scales"),
@@ -667,10 +668,10 @@ def test_the_pick_is_the_best_set_feasible_on_validation():
     best = min(feas, key=lambda i: res.validated[i]["f"])
     assert res.picked == best and np.array_equal(res.theta, res.validated[best]["theta"])
     # validation draws: 16 seeds twice (nominal, x 1.2), 2 sets a call; training: 16 draws
-    # over 20 s and 4 + 2 (replay) over the validation horizon; the screen: 4 sets x 64 seeds
+    # over 20 s and 4 + 2 (replay) over the validation horizon; the screen: 4 sets x 64
+    # seeds, each nominal and x 1.2
     assert ("validation", 2, 32) in fake.calls and ("train", 6, 16) in fake.calls
-    # the screen: 4 sets x (64 nominal + 192 x 1.2) draws
-    assert ("validation", 6, 6) in fake.calls and ("validation", 4, 256) in fake.calls
+    assert ("validation", 6, 6) in fake.calls and ("validation", 4, 128) in fake.calls
 
 
 class _ScreenProblem(_FakeProblem):
@@ -715,6 +716,67 @@ def test_the_screen_rechecks_the_seed_mean_limit_on_fresh_seeds():
         if v.get("screen_nominal") == 0:
             sc = res.validated[res.picked]["screen"]
             assert sc["passed"] and sc["fails"] == "" and np.isnan(sc["ratio"][1])
+
+
+def test_ratio_bound_se_against_the_bootstrap():
+    """The delta-method standard error of a paired ratio of means (what the screen's
+    seed-mean margin uses) against the standard deviation of 40 000 bootstrap ratios
+    (measured: within 1.3 % on these draws)."""
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        n = 64
+        c0 = rng.gamma(4.0, 0.01, n)
+        c = 0.9 * c0 * rng.lognormal(0, 0.3, n) + rng.gamma(2.0, 0.002, n)
+        ch, ch0 = np.ones((1, n, 4)), np.ones((n, 4))
+        ch[0, :, 2], ch0[:, 2] = c, c0
+        m, b = _metrics(np.ones((1, n)), ch, np.zeros((1, n))), {"chattering": ch0[:, None]}
+        nom = np.ones(n, bool)
+        r, ub = objective.ratio_bound(m, b, nom, 0.0)[0], objective.ratio_bound(m, b, nom, 1.0)[0]
+        assert r[2] == pytest.approx(c.mean() / c0.mean(), rel=1e-12)
+        i = rng.integers(0, n, (40000, n))
+        boot = c[i].mean(1) / c0[i].mean(1)
+        assert ub[2] - r[2] == pytest.approx(boot.std(), rel=0.03)
+        assert ub[1] == 1.0  # no spread: no margin
+    assert np.isnan(objective.ratio_bound(m, b, np.eye(n, dtype=bool)[0], 1.0)).all()
+
+
+class _NoisyScreenProblem(_FakeProblem):
+    """:class:`_FakeProblem` whose u2 chattering on the screen's nominal draws alternates
+    between (1 + 0.2) and (1 - 0.2) x its mean: same seed-mean ratio, a standard error of
+    ``r 0.2 / sqrt(n - 1)`` over n draws."""
+
+    def forward(self, thetas, seeds, scales, section="train", chunk=None):
+        m, b = super().forward(thetas, seeds, scales, section, chunk)
+        on = np.flatnonzero((seeds >= 1_000_016) & (np.asarray(scales) == 1.0))
+        m["chattering"] = m["chattering"].copy()
+        # (advanced indices split by a slice: the draw axis comes first)
+        m["chattering"][:, on, :, 1] *= (1 + 0.2 * (-1.0) ** np.arange(len(on)))[:, None, None]
+        return m, b
+
+
+def test_the_screen_rechecks_the_seed_mean_limit_with_a_margin():
+    """``screen_confidence = 0.95``, a one-sided bound on the re-checked ratio: with 64
+    nominal draws a set passes when r (1 + 1.645 x 0.2 / sqrt(63)) <= 1.02, i.e. r <=
+    0.9795 (closed form); with the default 0.5 the bound is r and the validation favourite
+    passes."""
+    base = {"budget": "12g", "cmaes": {"popsize": 6}, "heldout": {"seeds": 0}}
+    conf = {**base, "validation": {"screen_confidence": 0.95}}
+    res = run_study(parse_tune_config(conf), _NoisyScreenProblem())
+    val = res.validated
+    order = sorted((i for i, v in enumerate(val) if v["feasible"]), key=lambda i: val[i]["f"])
+    z = 1.6448536269514722
+    factor = 1 + z * 0.2 / np.sqrt(63)
+    assert res.picked >= 0 and val[res.picked]["ratio_u2"] * factor <= 1.02
+    for i in order[: order.index(res.picked) + 1]:
+        sc = val[i].get("screen")
+        if sc is None:
+            continue
+        assert sc["ratio"][1] == pytest.approx(val[i]["ratio_u2"], rel=1e-12)
+        assert sc["bound"][1] == pytest.approx(val[i]["ratio_u2"] * factor, rel=1e-9)
+        if i != res.picked:
+            assert not sc["passed"] and "u2 seed-mean bound" in sc["fails"]
+    assert any(val[i]["ratio_u2"] * factor > 1.02 for i in order[:1])  # the margin binds
+    assert run_study(parse_tune_config(base), _NoisyScreenProblem()).picked == order[0]
 
 
 def test_no_feasible_set_gives_the_base_gains():

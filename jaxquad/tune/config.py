@@ -113,6 +113,10 @@ class Validation(_M):
     # 0: off (docs/tuning.md, "The screen checks every constraint again")
     screen_seeds: NonNeg = 64
     screen_nominal: NonNeg = 64
+    # the seed-mean re-check passes when the one-sided upper bound of this confidence on
+    # the ratio is within the limit (0.5: the ratio itself, no margin; docs/tuning.md,
+    # "The screen checks every constraint again")
+    screen_confidence: Annotated[float, Field(ge=0.5, lt=1)] = 0.5
     screen_candidates: PosInt = 24  # at most this many are screened (in chunks of 4)
 
 

@@ -29,7 +29,10 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Assessment", "assess", "draw_failures", "rank_key", "lagrangian", "risk", "POS"]
+__all__ = [
+    "Assessment", "assess", "draw_failures", "rank_key", "lagrangian", "risk", "ratio_bound",
+    "POS",
+]  # fmt: skip
 
 POS = np.array([0, 4, 5])  # z, x, y in the metrics' axis order (z, phi, theta, psi, x, y)
 _TINY = 1e-30
@@ -95,6 +98,24 @@ def assess(metrics, base, nominal, stressed, obj, window: int = 0) -> Assessment
     violation = np.where(np.isfinite(violation), violation, 1e30)
     rms = np.sqrt(ms[:, nominal].mean(1)) if nominal.any() else np.full(len(ms), np.nan)
     return Assessment(f, ratio, worst, dv.sum(1), violation, rms)
+
+
+def ratio_bound(metrics, base, nominal, z: float, window: int = 0) -> np.ndarray:
+    """(P, 4) one-sided upper confidence bound ``r + z se`` of the seed-mean chattering
+    ratio ``r = mean_s c_s / mean_s c0_s`` over the ``nominal`` draws (paired: the base on
+    the same draws), ``se`` by the delta method: the standard error of the mean of
+    ``d_s = c_s - r c0_s`` over ``mean_s c0_s``. ``z = 0``: ``r`` itself; nan with fewer
+    than two nominal draws."""
+    ch = np.asarray(metrics["chattering"], np.float64)[:, nominal, window]  # (P, n, 4)
+    ch0 = np.asarray(base["chattering"], np.float64)[nominal, window]  # (n, 4)
+    n = ch.shape[1]
+    if n < 2:
+        return np.full((ch.shape[0], 4), np.nan)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = ch.mean(1) / ch0.mean(0)
+        d = ch - r[:, None] * ch0[None]
+        se = d.std(1, ddof=1) / np.sqrt(n) / ch0.mean(0)
+    return r + z * se
 
 
 def draw_failures(metrics, base, obj, window: int = 0) -> np.ndarray:

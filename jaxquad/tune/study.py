@@ -30,6 +30,7 @@ import os
 import pickle
 import time
 from pathlib import Path
+from statistics import NormalDist
 from typing import NamedTuple
 
 import numpy as np
@@ -37,7 +38,7 @@ import numpy as np
 from jaxquad.jobs.files import atomic_write
 from jaxquad.tune import strategies
 from jaxquad.tune.config import parse_budget
-from jaxquad.tune.objective import Assessment, assess, draw_failures
+from jaxquad.tune.objective import Assessment, assess, draw_failures, ratio_bound
 from jaxquad.tune.problem import Problem
 from jaxquad.tune.strategies.base import Told
 
@@ -142,11 +143,16 @@ def screen(cfg, problem, validated: list, order: list, chunk: int) -> int:
     ``validation.screen_candidates``; a set validated twice is screened once), four at a
     time, on :func:`screen_draws`, seeds the pick was not chosen on. A set passes when it
     meets every constraint of the problem there, as on validation: the seed-mean chattering
-    limit on the nominal draws (none: not checked), the per-seed ``max_seed_ratio`` on the
-    stressed ones, no divergence. Returns the row of ``validated`` that passes first (-1:
-    none); every screened row gets a ``screen`` entry (passed, diverged, seed-mean and worst
-    stressed ratio per input, the limits failed)."""
+    limit on the nominal draws (none: not checked), with a margin: the one-sided
+    ``validation.screen_confidence`` upper bound of the ratio
+    (:func:`~jaxquad.tune.objective.ratio_bound`) must be within it; the per-seed
+    ``max_seed_ratio`` on the stressed ones; no divergence. Returns the row of
+    ``validated`` that passes first (-1: none); every screened row gets a ``screen`` entry
+    (passed, diverged, seed-mean ratio, its bound and the worst stressed ratio per input,
+    the limits failed)."""
     seeds, scales, nominal, stressed = screen_draws(cfg)
+    z = NormalDist().inv_cdf(cfg.validation.screen_confidence)
+    limit = 1 + cfg.objective.tolerance
     seen, todo = set(), []
     for i in order:
         key = validated[i]["theta"].tobytes()
@@ -160,15 +166,21 @@ def screen(cfg, problem, validated: list, order: list, chunk: int) -> int:
         thetas += [thetas[-1]] * (4 - len(thetas))  # one program: four sets a call
         m, b = problem.forward(np.stack(thetas), seeds, scales, "validation", chunk)
         a = assess(m, b, nominal, stressed, cfg.objective)
+        bound = ratio_bound(m, b, nominal, z)
         for k, i in enumerate(rows):
+            fails = [failures(cfg, a, k)] if not a.feasible[k] else []
+            for j in cfg.constrained_inputs if nominal.sum() > 1 else ():
+                if not bound[k, j] <= limit:
+                    fails.append(f"u{j + 1} seed-mean bound {bound[k, j]:.4f} > {limit:.4g}")
             validated[i]["screen"] = {
-                "passed": bool(a.feasible[k]),
+                "passed": not fails,
                 "diverged": int(a.diverged[k]),
                 "ratio": [float(r) for r in a.ratio[k]],
+                "bound": [float(r) for r in bound[k]],
                 "worst": [float(w) for w in a.worst[k]],
-                "fails": failures(cfg, a, k),
+                "fails": "; ".join(fails),
             }
-            if a.feasible[k]:
+            if not fails:
                 return i
     return -1
 
