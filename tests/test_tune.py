@@ -31,7 +31,13 @@ import jaxquad as jq
 from jaxquad.cli import main
 from jaxquad.tune import objective, parse_tune_config, strategies
 from jaxquad.tune.heldout import SEED_COLUMNS
-from jaxquad.tune.study import run_study, train_draws, update_hard, validation_draws
+from jaxquad.tune.study import (
+    run_study,
+    screen_draws,
+    train_draws,
+    update_hard,
+    validation_draws,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "sweeps" / "tune_smoke.toml"
@@ -131,7 +137,7 @@ def test_parquet_tables_hold_the_csv_values(smoke_run):
             col, text = t.column(c), [r[c] for r in rows]
             if c in flags.get(name, ()):
                 assert col.type == pa.bool_() and col.to_pylist() == [v == "1" for v in text]
-            elif c in ("set", "source", "fails"):
+            elif c in ("set", "source", "fails", "screen_fails"):
                 assert col.type == pa.string() and col.to_pylist() == text, (name, c)
             elif pa.types.is_integer(col.type):
                 assert col.to_pylist() == [int(v) for v in text], (name, c)
@@ -296,6 +302,12 @@ def test_splits_are_disjoint_for_every_generation():
     assert list(lseeds) == [1082, 1083, 1084, 1085, 1017, 1040]
     _, (lseeds, _) = train_draws(cfg, 3, {1017: 5})
     assert list(lseeds) == [1082, 1083, 1084, 1085, 1017, 1087]
+    # the screen: 64 seeds nominal, the same 64 x 1.2
+    seeds, scales, nominal, stressed = screen_draws(cfg)
+    s0 = cfg.validation.seed_start + cfg.validation.seeds
+    assert np.array_equal(seeds, np.r_[np.arange(s0, s0 + 64), np.arange(s0, s0 + 64)])
+    assert np.array_equal(scales, np.r_[np.ones(64), np.full(64, 1.2)])
+    assert nominal.sum() == 64 and np.array_equal(stressed, ~nominal)
 
 
 # --- the objective by hand --------------------------------------------------------------
