@@ -68,10 +68,11 @@ FAST = os.environ.get("JAXQUAD_FAST") == "1"
 # **Splits.** Every generation trains on *fresh* draws (`train.seeds`, every other one
 # stressed x1.2). Every `validation.every` generations the strategy's favourite and the
 # generation's best feasible set are scored on *fixed* validation seeds over the full 80 s
-# (nominal and x1.2). The feasible validated sets, best first, then go through a
-# robustness screen on more validation seeds at x1.2 (`validation.screen_seeds`: no
-# divergence, no per-seed chattering ratio above `max_seed_ratio`); the first that passes
-# is the result (Table 2 if none does). The test seeds (`heldout`, nominal, x1.2 and x1.5)
+# (nominal and x1.2). The feasible validated sets, best first, then go through a screen
+# that checks every constraint again on more validation seeds, which the pick was not
+# chosen on (`validation.screen_seeds` at x1.2: no divergence, no per-seed chattering
+# ratio above `max_seed_ratio`; `validation.screen_nominal` of them nominal: the seed-mean
+# limit); the first that passes is the result (Table 2 if none does). The test seeds (`heldout`, nominal, x1.2 and x1.5)
 # are evaluated only after the pick and never enter a decision.
 #
 # **Methods** (`method`): `"cmaes"` (the default), `"gradient"` (optax steps on an
@@ -210,7 +211,7 @@ for name, out in outcomes.items():
             print(
                 f"  screen, generation {v['generation']} ({v['source']}): "
                 f"{'passed' if sc['passed'] else 'failed'}, {sc['diverged']} diverged, "
-                f"worst per-seed chattering ratio {worst:.2f}"
+                f"worst per-seed chattering ratio {worst:.2f} {sc['fails']}"
             )
 
 # %% [markdown]
