@@ -82,8 +82,9 @@ def assess(metrics, base, nominal, stressed, obj, window: int = 0) -> Assessment
     cons = np.zeros(4, bool)
     cons[[int(u[1]) - 1 for u in obj.constrained]] = True
     f = np.log(np.maximum(risk(ms, obj.risk, obj.alpha), _TINY))
+    has_nominal = bool(nominal.any())
     with np.errstate(divide="ignore", invalid="ignore"):
-        if nominal.any():
+        if has_nominal:
             ratio = ch[:, nominal].mean(1) / ch0[nominal].mean(0)
         else:  # no nominal draw: ratio and rms nan
             ratio = np.full(ch.shape[::2], np.nan)
@@ -93,10 +94,10 @@ def assess(metrics, base, nominal, stressed, obj, window: int = 0) -> Assessment
     with np.errstate(divide="ignore"):
         g = np.log(np.where(np.isfinite(ratio), ratio, np.inf)) - np.log1p(obj.tolerance)
         w = np.log(np.maximum(worst, _TINY)) - np.log(obj.max_seed_ratio)
-    g, w = np.where(cons & nominal.any(), g, -np.inf), np.where(cons, w, -np.inf)
+    g, w = np.where(cons & has_nominal, g, -np.inf), np.where(cons, w, -np.inf)
     violation = np.maximum(g, 0).sum(1) + np.maximum(w, 0).sum(1) + dv.sum(1)
     violation = np.where(np.isfinite(violation), violation, 1e30)
-    rms = np.sqrt(ms[:, nominal].mean(1)) if nominal.any() else np.full(len(ms), np.nan)
+    rms = np.sqrt(ms[:, nominal].mean(1)) if has_nominal else np.full(len(ms), np.nan)
     return Assessment(f, ratio, worst, dv.sum(1), violation, rms)
 
 

@@ -133,8 +133,7 @@ def screen_draws(cfg):
     s = v.seed_start + v.seeds + np.arange(v.screen_seeds, dtype=np.int32)
     n = min(v.screen_nominal, v.screen_seeds)
     scales = np.r_[np.ones(n), np.full(len(s), v.scale)]
-    nominal = scales == 1.0
-    nominal[n:] = False  # (validation.scale = 1: the stressed draws are not nominal ones)
+    nominal = np.arange(len(scales)) < n  # (not scales == 1: validation.scale may be 1)
     return np.r_[s[:n], s], scales, nominal, ~nominal
 
 
@@ -170,7 +169,7 @@ def screen(cfg, problem, validated: list, order: list, chunk: int) -> int:
         for k, i in enumerate(rows):
             fails = [failures(cfg, a, k)] if not a.feasible[k] else []
             for j in cfg.constrained_inputs if nominal.sum() > 1 else ():
-                if not bound[k, j] <= limit:
+                if a.ratio[k, j] <= limit and not bound[k, j] <= limit:  # the margin's own
                     fails.append(f"u{j + 1} seed-mean bound {bound[k, j]:.4f} > {limit:.4g}")
             validated[i]["screen"] = {
                 "passed": not fails,
