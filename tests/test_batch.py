@@ -62,6 +62,16 @@ def test_same_pair_bit_identical_whatever_batch_and_chunk(ref):
     assert_rows_equal(alone, ref, rows_b=ref["seed"] == 3)
 
 
+def test_a_single_run_is_bit_identical_to_its_lane_in_a_batch(ref):
+    """The default width of one run is 2 lanes, not 1 (which XLA:CPU rounds differently)."""
+    gains = jax.tree.map(lambda a: a[:1], GAINS)
+    alone = batch.run(CTRL, PARAMS, gains, [3], family=FAMILY, cfg=CFG, progress=False)
+    assert alone.info["lanes"] == 2
+    assert_rows_equal(alone, ref, rows_b=(ref["seed"] == 3) & (ref["gain_index"] == 0))
+    with pytest.raises(ValueError, match="lanes must be >= 2"):
+        batch.run(CTRL, PARAMS, gains, [3], family=FAMILY, cfg=CFG, lanes=1, progress=False)
+
+
 def test_same_pair_bit_identical_whatever_lane_width(ref):
     """No operation mixes lanes: 5 lanes (padded) and the default width (12) agree with 2."""
     for lanes in (5, None):

@@ -282,8 +282,10 @@ def run(
       chunk_size: pairs per dispatched chunk, rounded up to a multiple of
         ``lanes * n_devices`` (default :data:`DEFAULT_CHUNK`, capped at the padded batch).
       lanes: pairs per device per block, the lane width of one rollout (default: the
-        smaller of :data:`DEFAULT_LANES` and the pairs per device); speed and memory depend
-        on it, the numerics do not.
+        smaller of :data:`DEFAULT_LANES` and the pairs per device, at least 2); speed and
+        memory depend on it, the numerics do not. At least 2: XLA:CPU compiles a width of
+        1 as a scalar program, whose last bits differ (measured: 2e-6 relative in a mean
+        square), so a single run is padded to two lanes.
       devices: ``None`` (all of ``jax.devices()``), a count, or a list of devices.
       progress: show a tqdm bar over pairs.
       dtype: ``jnp.float32`` or ``jnp.float64`` (needs ``jax_enable_x64``).
@@ -304,10 +306,10 @@ def run(
     platform = devs[0].platform
     if lanes is None:  # the widest block the batch fills (the numerics do not depend on it)
         cap = DEFAULT_LANES.get(platform, DEFAULT_LANES["gpu"])
-        lanes = min(cap, -(-len(pair_seed) // len(devs)))
+        lanes = max(2, min(cap, -(-len(pair_seed) // len(devs))))
     lanes = int(lanes)
-    if lanes < 1:
-        raise ValueError(f"lanes must be >= 1, got {lanes}")
+    if lanes < 2:
+        raise ValueError(f"lanes must be >= 2 (a width of 1 rounds differently), got {lanes}")
     unit = lanes * len(devs)
     chunk = int(chunk_size or DEFAULT_CHUNK.get(platform, DEFAULT_CHUNK["gpu"]))
     chunk = -(-min(chunk, len(pair_seed)) // unit) * unit
