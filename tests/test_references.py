@@ -12,6 +12,7 @@ dtype): the references are padded to common shapes and stacked, one gain set per
 
 import functools
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -494,6 +495,28 @@ def test_file_kind_reads_relative_to_the_config(tmp_path):
     cfg = load_config(toml)
     assert cfg.reference.path == str((tmp_path / "data" / "m.csv").resolve())
     ref = cfg.scenario().reference
+    want = R.sampled(SAMPLE_T, sample_points(SAMPLE_T), dtype=F64)
+    for a, b in zip(ref, want, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_file_kind_in_sweep_tables_reads_relative_to_the_sweep_file(tmp_path):
+    from jaxquad.sweep.config import load_sweep_config
+
+    (tmp_path / "sw").mkdir()
+    write_csv(tmp_path / "sw" / "m.csv", SAMPLE_T, sample_points(SAMPLE_T))
+    toml = tmp_path / "sw" / "s.toml"
+    toml.write_text(
+        'controllers = ["ptcm"]\nseeds = 1\n[[parameters]]\nname = "reference"\n'
+        'tables = [{kind = "file", path = "m.csv"}, {kind = "hover"}]\n'
+    )
+    cfg, _ = load_sweep_config(toml)  # the test runs from the repository root
+    table = cfg.parameters[0].tables[0]
+    assert (
+        Path(table["path"]) == tmp_path / "sw" / "m.csv"
+        and "path" not in cfg.parameters[0].tables[1]
+    )
+    ref = parse_config({"sim": {"dtype": "float64"}, "reference": table}).scenario().reference
     want = R.sampled(SAMPLE_T, sample_points(SAMPLE_T), dtype=F64)
     for a, b in zip(ref, want, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

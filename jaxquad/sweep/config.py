@@ -11,6 +11,7 @@ its own.
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -18,7 +19,15 @@ from pydantic import Field, ValidationError, model_validator
 
 from jaxquad.config.schema import Config, ConfigError, format_error, read_toml
 from jaxquad.config.sections import FieldError as _Field
-from jaxquad.config.sections import JobSections, Seeds, Sim, Strict, base_config, base_data
+from jaxquad.config.sections import (
+    JobSections,
+    Seeds,
+    Sim,
+    Strict,
+    absolute_path,
+    base_config,
+    base_data,
+)
 
 __all__ = [
     "SweepConfig",
@@ -142,7 +151,16 @@ def _check_parameter(where: str, p: Parameter, sampled: bool) -> None:
 def parse_sweep_config(data: dict, root: Path | None = None) -> tuple[SweepConfig, Config]:
     """Validate a sweep mapping; returns it and its base :class:`jaxquad.Config`. Raises
     :class:`jaxquad.ConfigError` (one line naming the field). Parameter names are checked
-    by :func:`jaxquad.sweep.space.points`."""
+    by :func:`jaxquad.sweep.space.points`. A ``kind = "file"`` mission in a parameter's
+    ``tables`` is read relative to ``root`` (the sweep file's folder), as in ``[base]``."""
+    params = data.get("parameters") if isinstance(data, dict) else None
+    if root is not None and isinstance(params, list):
+        params = copy.deepcopy(params)
+        for p in params:
+            tables = p.get("tables") if isinstance(p, dict) else None
+            for table in tables if isinstance(tables, list) else ():
+                absolute_path(table, root)
+        data = {**data, "parameters": params}
     try:
         cfg = SweepConfig.model_validate(data)
     except ValidationError as err:
