@@ -60,6 +60,19 @@ def test_evaluate_equals_batch_run_and_does_not_recompile(ptcm32):
     assert _evaluate._cache_size() == n
 
 
+@pytest.mark.optimized  # as users compile it
+def test_evaluate_of_one_pair_is_bit_identical_to_that_pair_in_a_batch(ptcm32):
+    """One (seed, gain set) pair runs as two lanes (XLA:CPU compiles one lane as scalars,
+    which rounded a mean square 1.5e-6 apart), so it equals its lane in a wider batch."""
+    ctrl, params, sc = ptcm32
+    cfg = jq.SimConfig(duration=0.3)
+    gains = jq.grid_gains(params.gains, {"lam_x": [4.0]})
+    wide = jq.evaluate(ctrl, params, sc, jnp.arange(3), gains, family=FAMILY, cfg=cfg)
+    one = jq.evaluate(ctrl, params, sc, jnp.arange(1, 2), gains, family=FAMILY, cfg=cfg)
+    for k in ("ms", "chattering", "rmse"):
+        np.testing.assert_array_equal(np.asarray(one[k])[0, 0], np.asarray(wide[k])[0, 1], k)
+
+
 def test_rollout_is_jitted_and_reused(ptcm32):
     ctrl, params, sc = ptcm32
     cfg = CFG._replace(decimate=5)

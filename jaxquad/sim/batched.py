@@ -44,7 +44,8 @@ def evaluate_pairs(
     shared_ranges=None,
     trajectory: bool = False,
 ):
-    """Metrics (P, ...) of P pairs in one rollout of P lanes; pure and differentiable.
+    """Metrics (P, ...) of P pairs in one rollout of P lanes (one pair: two lanes, the
+    second a copy, so a pair's numbers never depend on P); pure and differentiable.
 
     ``seeds`` (P,) int; ``gains`` a gains pytree with leaves (P, ...); optional per-pair
     ``designs`` (design pytree, leaves (P, ...); else ``params.design`` is shared),
@@ -60,6 +61,14 @@ def evaluate_pairs(
     """
     if trajectory and cfg.decimate <= 0:
         raise ValueError("evaluate_pairs: trajectory=True needs cfg.decimate > 0")
+    if seeds.shape[0] == 1:  # XLA:CPU compiles one lane as scalars, which round differently
+        two = lambda t: None if t is None else jax.tree.map(lambda a: jnp.concatenate([a, a]), t)  # noqa: E731
+        out = evaluate_pairs(
+            controller, params, scenario, two(seeds), two(gains), two(designs), two(ranges),
+            two(scenarios), family=family, cfg=cfg, shared_ranges=shared_ranges,
+            trajectory=trajectory,
+        )  # fmt: skip
+        return jax.tree.map(lambda a: a[:1], out)
     structure = family.structure if isinstance(family, DisturbanceFamily) else family
     dtype = scenario.x0.dtype
     r_axis = None if ranges is None else 0
