@@ -293,6 +293,13 @@ def test_bench_smoke(tmp_path):
     assert len(rows) == 1 and rows[0]["batch"] == 4 and rows[0]["env_steps_per_s"] > 0
 
 
+@pytest.mark.parametrize("flag, value", [("--lanes", "1"), ("--batches", "0"), ("--devices", "0")])
+def test_bench_bad_counts_exit_2_naming_the_flag(tmp_path, capsys, flag, value):
+    before = listing(tmp_path)
+    rc = main(["bench", flag, value, "--steps", "5", "--json", str(tmp_path / "b.json")])
+    assert_rejected(rc, capsys.readouterr().err, flag, tmp_path, before)
+
+
 def test_default_xla_flags_add_what_the_user_did_not_set(monkeypatch):
     import importlib
 

@@ -84,10 +84,12 @@ def _simulate(args) -> int:
 def _ints(text: str) -> list[int]:
     try:
         vals = [int(v) for v in text.split(",") if v]
-    except ValueError:
-        raise UsageError(f"expected comma-separated integers, got {text!r}") from None
+    except ValueError:  # (argparse names the flag in the message)
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, got {text!r}"
+        ) from None
     if not vals or any(v <= 0 for v in vals):
-        raise UsageError(f"expected positive integers, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
     return vals
 
 
@@ -98,6 +100,8 @@ def _bench(args) -> int:
     for d in args.dtypes:
         if d not in ("float32", "float64"):
             raise UsageError(f"--dtypes: {d!r} is not float32 or float64")
+    if any(v < 2 for v in args.lanes or ()):  # one lane rounds differently (batch.run)
+        raise UsageError(f"--lanes: expected integers >= 2, got {args.lanes}")
     for r in args.reference:
         if r not in bench.REFERENCES:
             raise UsageError(f"--reference: {r!r} is not one of {', '.join(bench.REFERENCES)}")
