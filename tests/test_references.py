@@ -145,6 +145,39 @@ def test_float32_increment_is_accurate_to_ulps_of_the_increment(kind):
             assert np.abs(naive[:, block] - want[:, block]).max() > 100 * EPS32 * scale
 
 
+@pytest.mark.parametrize("kind", GENERAL)
+def test_shared_reference_table_rows_are_the_reference_at_the_step_times(kind):
+    """A general reference shared by every lane is tabulated before the rollout
+    (:mod:`jaxquad.plant.references.table`): its float32 rows at 6 s of step times k dt
+    (every knot of the 5-s missions crossed) are as close as the direct float32 evaluation
+    at those times to the float64 values and increments of the same float32 leaves, within
+    4 ulps of each block's largest value (measured: the direct evaluation 0-15 ulps from
+    float64, degree 7 the worst, the table at most 3 ulps further; a row one step off would
+    be thousands of ulps away). The rollout takes the table for a shared general reference
+    only; a per-lane one and the helix keep their own forms."""
+    from jaxquad.plant.references import table
+    from jaxquad.sim import closed_loop as cl
+
+    r32, n = build(kind, F32), 6000
+    dt32 = jnp.asarray(DT, F32)
+    tab = jax.jit(table.tabulate, static_argnums=1)(r32, n, dt32)
+    t32 = jnp.arange(n).astype(F32) * dt32
+    t64, rc, dt64 = jnp.asarray(f64(t32)), cast64(r32), jnp.asarray(float(dt32))
+    want = [f64(x) for x in _reference(rc, t64)] + [f64(_increment(rc, t64, dt64))]
+    direct = [f64(x) for x in _reference(r32, t32)] + [f64(_increment(r32, t32, dt32))]
+    for name, got, w, d in zip(("pos", "vel", "acc", "inc"), tab, want, direct, strict=True):
+        for block in (slice(0, 6), slice(6, 12)) if name == "inc" else (slice(0, 6),):
+            ulp = EPS32 * np.abs(w[:, block]).max()
+            g, w_, d_ = f64(got)[:, block], w[:, block], d[:, block]
+            assert np.abs(g - w_).max() <= np.abs(d_ - w_).max() + 4 * ulp, (kind, name, block)
+    cfg = jq.SimConfig(duration=1.0)
+    lanes = jax.tree.map(lambda a: a[..., None], r32)
+    assert cl._use_table(r32, (), cfg) and cl._use_table(lanes, (4,), cfg)
+    per_lane = jax.tree.map(lambda a: jnp.broadcast_to(a[..., None], (*a.shape, 4)), r32)
+    assert not cl._use_table(per_lane, (4,), cfg)
+    assert not cl._use_table(R.default_reference(F32), (), cfg)
+
+
 def test_increment_of_a_step_across_several_knots():
     """Samples 0.4 ms apart (API use; the configuration keeps segments >= dt): a 1-ms step
     crosses two or three knots, and the increment is off by ~the jerk's jumps x dt^3 only."""

@@ -23,6 +23,12 @@ next (:mod:`jaxquad.plant.references.cursor`), instead of searching and looking 
 lane's segment table twice a step: the same arithmetic on the same coefficients (tested
 bit for bit).
 
+Table. A general reference that every lane shares (one mission for the batch) is evaluated
+at every step time before the scan, and each step reads its row
+(:mod:`jaxquad.plant.references.table`): a load instead of the evaluation chain XLA:CPU
+copies into every consumer (docs/performance.md, "A shared reference read from a table").
+The helix keeps its closed form.
+
 Shifted frame. The plant state is carried as its offset from the reference (any kind,
 :mod:`jaxquad.plant.references`), ``X - X_ref(t)``
 (:func:`~jaxquad.plant.reference.reference_state`; the phi, theta entries of ``X_ref`` are
@@ -54,6 +60,7 @@ from jaxquad.plant.integrate import plant_step_offset
 from jaxquad.plant.reference import reference_state
 from jaxquad.plant.references import PolyHarmonicReference
 from jaxquad.plant.references import cursor as ref_cursor
+from jaxquad.plant.references import table as ref_table
 from jaxquad.plant.scenario import Scenario
 from jaxquad.sim.metrics import (
     Metrics,
@@ -199,6 +206,18 @@ def _healthy(offset: Array, e: Array, cfg: SimConfig) -> Array:
     return finite & att & rates & pos
 
 
+#: the most table entries (steps x 30) a shared reference is tabulated for (96 MB in float64)
+MAX_TABLE = 12_000_000
+
+
+def _use_table(ref, lanes, cfg: SimConfig) -> bool:
+    """Tabulate a general reference that every lane shares (no lane axis, or lane axes of 1)
+    before the scan (:mod:`jaxquad.plant.references.table`); the helix keeps its closed form."""
+    if not isinstance(ref, PolyHarmonicReference) or 30 * cfg.n_steps > MAX_TABLE:
+        return False
+    return all(n == 1 for n in ref.knots.shape[1:]) and not _use_cursor(ref, lanes)
+
+
 def _use_cursor(ref, lanes) -> bool:
     """Carry a cursor (:mod:`jaxquad.plant.references.cursor`) for a piecewise reference of
     several segments that every lane has its own copy of (a shared one is one small table,
@@ -227,14 +246,19 @@ def _parts(controller: Controller, params, sc: Scenario, cfg: SimConfig):
     offset0 = sc.x0 - reference_state(ref, jnp.zeros((), dtype))
     ctrl0 = controller.init(params, sc.x0)
     cursor = _use_cursor(ref, lanes)
+    table = ref_table.tabulate(ref, cfg.n_steps, dt) if _use_table(ref, lanes, cfg) else None
 
     def step(carry: Carry, k):
         # stored once: computed inside each fusion, the scan index is a load LLVM cannot
         # hoist, which keeps those loops scalar (:mod:`jaxquad.numerics.fusion`)
         t = materialize(k.astype(dtype) * dt)
-        # a piecewise reference per lane is read through its cursor: two segments, not K
-        ref_t = ref if carry.cursor is None else ref_cursor.view(ref, carry.cursor)
-        sc_t = sc if carry.cursor is None else sc._replace(reference=ref_t)
+        # a piecewise reference per lane is read through its cursor: two segments, not K;
+        # a general reference shared by the lanes from its table, one row per step
+        if table is not None:
+            ref_t = ref_table.at(table, k)
+        else:
+            ref_t = ref if carry.cursor is None else ref_cursor.view(ref, carry.cursor)
+        sc_t = sc if ref_t is ref else sc._replace(reference=ref_t)
         # a frozen (diverged) lane carries its initial state instead of the state that
         # diverged, so the discarded step is finite and its gradient 0, not 0 * inf = NaN
         # (stored there when it diverges: no select of the whole state at every step)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
-from jaxquad.plant.references import cursor, general, helix
+from jaxquad.plant.references import cursor, general, helix, table
 from jaxquad.plant.references.family import ReferenceFamily, draw, reference_family
 from jaxquad.plant.references.fit import read_samples, sampled, waypoints
 from jaxquad.plant.references.general import AXES, PolyHarmonicReference, pad, stack
@@ -68,6 +68,8 @@ def _impl(ref):
         return general
     if isinstance(ref, cursor.CursorView):
         return cursor
+    if isinstance(ref, table.TableView):
+        return table
     if isinstance(ref, ReferenceFamily):
         raise TypeError(
             "a ReferenceFamily is a distribution of references: draw one first "
