@@ -29,7 +29,7 @@ from helpers import cli_env
 
 import jaxquad as jq
 from jaxquad.cli import main
-from jaxquad.tune import objective, parse_tune_config, strategies
+from jaxquad.tune import load_tune_config, objective, parse_tune_config, strategies
 from jaxquad.tune.heldout import SEED_COLUMNS
 from jaxquad.tune.study import (
     run_study,
@@ -267,14 +267,16 @@ def test_bad_flags_exit_2(tmp_path, capsys):
 
 @pytest.mark.parametrize("path", TUNE_EXAMPLES, ids=lambda p: p.name)
 def test_example_tune_configs_parse(path):
-    from jaxquad.tune import load_tune_config
-
     load_tune_config(path)
 
 
 def test_the_default_problem():
     cfg = parse_tune_config({})
-    assert (cfg.controller, cfg.method, cfg.budget) == ("ptcm", "cmaes", "80g")
+    assert (cfg.controller, cfg.method, cfg.budget) == ("ptcm", "cmaes", "60g")
+    assert cfg.cmaes.popsize == 32
+    # the recipe that spells the default out is the default, field for field
+    spelled = load_tune_config(ROOT / "sweeps" / "tune_lambda_gamma.toml")
+    assert spelled.model_dump() == load_tune_config(None).model_dump()
     assert list(cfg.variables) == ["lam", "gamma_f", "gamma_eta", "gamma_alpha", "gamma_mu"]
     assert parse_tune_config({"controller": "cmtc"}).variables == {
         f: "all" for f in ("lam", "gamma_f", "alpha", "beta")

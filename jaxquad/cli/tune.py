@@ -30,7 +30,7 @@ def add_parser(subparsers):
 
     t.add_argument("--controller", choices=registry.CONTROLLERS, help="overrides the config's")
     t.add_argument("--method", choices=["cmaes", "gradient", "random", "hybrid"])
-    t.add_argument("--budget", help="generations (default 80g) or wall clock (10m, 1h)")
+    t.add_argument("--budget", help="generations (default 60g) or wall clock (10m, 1h)")
     t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pkl")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=run)
