@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from jaxquad.numerics.fusion import materialize
+from jaxquad.plant.references import general
 
 __all__ = ["TableView", "tabulate", "at", "reference", "reference_increment"]
 
@@ -36,18 +37,15 @@ class TableView(NamedTuple):
     inc: Array
 
 
-def tabulate(ref, n_steps: int, dt: Array) -> TableView:
-    """The reference at the step times ``k * dt``, k = 0 .. n_steps - 1 (computed as the
-    rollout's step computes its time), with a leading step axis."""
-    from jaxquad.plant.references import reference as _reference
-    from jaxquad.plant.references import reference_increment as _increment
-
+def tabulate(ref: general.PolyHarmonicReference, n_steps: int, dt: Array) -> TableView:
+    """The general reference ``ref`` at the step times ``k * dt``, k = 0 .. n_steps - 1
+    (computed as the rollout's step computes its time), with a leading step axis."""
     dtype = dt.dtype
     ts = materialize(jnp.arange(n_steps).astype(dtype) * dt)
 
     def row(t):
-        pos, vel, acc = _reference(ref, t)
-        return TableView(pos, vel, acc, _increment(ref, t, dt))
+        pos, vel, acc = general.reference(ref, t)
+        return TableView(pos, vel, acc, general.reference_increment(ref, t, dt))
 
     return jax.vmap(row)(ts)
 
