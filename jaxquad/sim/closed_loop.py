@@ -220,8 +220,8 @@ def _use_table(ref, lanes, cfg: SimConfig) -> bool:
 
 def _use_cursor(ref, lanes) -> bool:
     """Carry a cursor (:mod:`jaxquad.plant.references.cursor`) for a piecewise reference of
-    several segments that every lane has its own copy of (a shared one is one small table,
-    searched once per step for all lanes: as cheap, and its programs stay as they were)."""
+    several segments that every lane has its own copy of (a shared one is tabulated
+    instead, :func:`_use_table`)."""
     if not isinstance(ref, PolyHarmonicReference) or ref.knots.shape[0] < 2:
         return False
     return bool(lanes) and ref.knots.shape[1:] == lanes
