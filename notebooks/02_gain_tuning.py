@@ -128,7 +128,7 @@ for name, cfg in configs.items():
         pick = f"picked generation {v['generation']} ({v['source']})"
     else:
         pick = "no validated set was feasible and passed the screen: Table 2"
-    secs = ", ".join(f"{k} {t:.0f} s" for k, t in r.timings.items() if k != "per_validation")
+    secs = ", ".join(f"{k} {t:.0f} s" for k, t in r.timings.items())
     print(f"  {r.generations} generations ({r.stopped}), {len(r.validated)} validated, {pick}")
     print(f"  {secs}")
 

@@ -681,11 +681,50 @@ def test_the_pick_is_the_best_set_feasible_on_validation():
     assert [v["feasible"] for v in res.validated] == [i in feas for i in range(8)]
     best = min(feas, key=lambda i: res.validated[i]["f"])
     assert res.picked == best and np.array_equal(res.theta, res.validated[best]["theta"])
-    # validation draws: 16 seeds twice (nominal, x 1.2), 2 sets a call; training: 16 draws
-    # over 20 s and 4 + 2 (replay) over the validation horizon; the screen: 4 sets x 64
-    # seeds, each nominal and x 1.2
-    assert ("validation", 2, 32) in fake.calls and ("train", 6, 16) in fake.calls
+    # validation draws: 16 seeds twice (nominal, x 1.2); the 8 sets wait and go in one call
+    # (block: 4 rounds x 1 worker x 96 lanes; 8 sets and the base are 288); training: 16
+    # draws over 20 s and 4 + 2 (replay) over the validation horizon; the screen: 4 sets x
+    # 64 seeds, each nominal and x 1.2
+    val_calls = [c for c in fake.calls if c[0] == "validation" and c[2] == 32]
+    assert val_calls == [("validation", 8, 32)] and ("train", 6, 16) in fake.calls
     assert ("validation", 6, 6) in fake.calls and ("validation", 4, 128) in fake.calls
+
+
+def test_waiting_sets_survive_a_kill_and_are_validated_once(tmp_path):
+    """Sets wait for a block (:data:`~jaxquad.tune.study.BLOCK_ROUNDS`): a run killed with
+    sets waiting resumes with them, validates each once, and ends with the same records as
+    an uninterrupted run, validated in the same blocks."""
+    cfg = parse_tune_config({"budget": "12g", "cmaes": {"popsize": 6}, "heldout": {"seeds": 0}})
+    ref = _FakeProblem()
+    res = run_study(cfg, ref)
+
+    def blocks(fake):  # sets per validation call (the validation draws: 32)
+        return [c[1] for c in fake.calls if c[0] == "validation" and c[2] == 32]
+
+    # 1 worker x 96 lanes x 4 rounds: 10 sets and the base fit, 12 do not; the first
+    # generation's pair is validated alone (nothing timed yet), the last generation's too
+    assert blocks(ref) == [2, 10, 10, 2]
+
+    class Killed(Exception):
+        pass
+
+    def kill(gen, total, info):  # after generation 5's checkpoint
+        if gen == 5:
+            raise Killed
+
+    with pytest.raises(Killed):
+        run_study(cfg, _FakeProblem(), out=tmp_path, progress=kill)
+    ck = pickle.loads((tmp_path / "checkpoint.pkl").read_bytes())
+    assert ck["gen"] == 5 and [v["generation"] for v in ck["validated"]] == [1, 1]
+    assert [w[0] for w in ck["waiting"]] == [2, 2, 3, 3, 4, 4, 5, 5]
+    again = _FakeProblem()
+    res2 = run_study(cfg, again, out=tmp_path, resume=True)
+    assert res2.resumed_from == 5 and blocks(again) == [10, 10, 2]  # no set validated twice
+    assert sum(c[:2] == ("train", 6) for c in again.calls) == 7  # generations 5..11 only
+    assert len(res2.validated) == len(res.validated) == 24 and res2.picked == res.picked
+    for a, b in zip(res.validated, res2.validated, strict=True):
+        assert a.keys() == b.keys() and np.array_equal(a.pop("theta"), b.pop("theta"))
+        assert a == b
 
 
 class _ScreenProblem(_FakeProblem):

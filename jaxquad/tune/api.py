@@ -67,7 +67,7 @@ def tune(cfg, out: str | Path | None = None, *, resume: bool = False, progress=N
     summary = evals = by_mission = None
     if cfg.heldout.seeds:
         t0 = time.perf_counter()
-        chunk = problem.chunk(3 * 2 * cfg.validation.seeds)  # the validation program's
+        chunk = res.chunk  # the validation program's: compiled already
         evals = heldout.evaluate_heldout(cfg, problem, theta, chunk)
         summary = heldout.summarise(cfg, evals)
         by_mission = {

@@ -9,19 +9,25 @@ largest scale (their per-seed chattering and divergence enter the constraints), 
 sets when last run (:func:`update_hard`). Every ``validation.every`` generations the
 strategy's favourite and the best feasible set of that generation are evaluated on the
 fixed validation draws (``validation.seeds`` seeds, nominal and with the amplitudes x
-``validation.scale``, over the validation horizon). The feasible validated sets, best
-first, go through the screen (:func:`screen`: every constraint again, on more validation
-seeds the pick was not chosen on); the first that passes is the result (the base gains if
-none does): every choice is made on training or validation draws. The test seeds
+``validation.scale``, over the validation horizon). Nothing the strategy sees depends on
+validation, so the sets wait and are validated in blocks that fill the workers' calls
+(:data:`BLOCK_ROUNDS`): a lane's numbers do not depend on the lanes beside it
+(``tests/test_batch.py``), so a block gives each set the numbers it would get alone, at
+about a third of the cost of one call per generation (docs/tuning.md). The feasible
+validated sets, best first, go through the screen (:func:`screen`: every constraint
+again, on more validation seeds the pick was not chosen on); the first that passes is the
+result (the base gains if none does): every choice is made on training or validation
+draws. The test seeds
 (``heldout``) are only evaluated after the pick (:mod:`jaxquad.tune.heldout`).
 
 Budget: ``"Ng"`` runs N generations (the same result on every machine); a wall-clock
-budget stops before the next generation would end past it, keeping time for the final
-validation and the test evaluation (estimated from the validation calls). The checkpoint
-(``checkpoint.pkl``, atomic, at every validation) holds the generation, the strategy's
-state (its rng included), the history and the validated sets; ``--resume`` continues from
-it, so a run resumed after ``kill -9`` with a generation budget is bit-identical to an
-uninterrupted one. A resumed wall-clock run continues with the time that was left.
+budget stops before the next generation would end past it, keeping time for the waiting
+validations, the screen and the test evaluation (estimated from the calls over the
+validation horizon). The checkpoint (``checkpoint.pkl``, atomic, after every generation)
+holds the generation, the strategy's state (its rng included), the history, the validated
+sets and those waiting; ``--resume`` continues from it, so a run resumed after ``kill -9``
+with a generation budget is bit-identical to an uninterrupted one. A resumed wall-clock
+run continues with the time that was left.
 """
 
 from __future__ import annotations
@@ -54,6 +60,9 @@ __all__ = [
 
 CHECKPOINT = "checkpoint.pkl"
 VAL_FIELDS = ("f", "rms", "diverged", "violation")
+#: waiting sets are validated when the next ones would not fit in this many rounds of the
+#: workers' calls (the default problem: 24 sets, 12 generations, in 8 calls of 104 lanes)
+BLOCK_ROUNDS = 4
 
 
 class StudyResult(NamedTuple):
@@ -65,6 +74,7 @@ class StudyResult(NamedTuple):
     timings: dict  # seconds: compile, train, validation, total
     stopped: str  # "budget", "generations", "seed range"
     resumed_from: int | None  # the checkpoint's generation a resumed run started at
+    chunk: int | None = None  # lanes per call of the validation horizon's program
 
 
 def train_draws(cfg, gen: int, hard=()):
@@ -228,45 +238,54 @@ def run_study(
             raise ConfigError(f"--resume: {ckpt} was written by another configuration")
         gen, state, history, validated = ck["gen"], ck["state"], ck["history"], ck["validated"]
         timings, spent0, hard = ck["timings"], ck["spent"], ck["hard"]
+        waiting, lane_s = ck.get("waiting", []), ck.get("lane_s")
         resumed_from = gen
     else:
         resumed_from = None
         gen, state, history, validated, hard = 0, strat.init(), [], [], {}
         timings, spent0 = {"compile": 0.0, "train": 0.0, "validation": 0.0}, 0.0
+        waiting, lane_s = [], None  # (generation, theta, source) to validate; s per lane
     cap = _seed_cap(cfg)
     # one program for every call over the validation horizon: validation, long draws, screen
     long_lanes = (strat.popsize + 1) * (cfg.train.long + cfg.train.replay)
     val_chunk = problem.chunk(max(3 * len(vs), long_lanes))
-    per_val = timings.get("per_validation")
+    block = BLOCK_ROUNDS * getattr(problem, "workers", 1) * val_chunk  # lanes a block fills
 
     def spent():
         return spent0 + time.perf_counter() - t_start
 
-    def reserve():
-        """Seconds to keep for the last validation and the test evaluation."""
-        if per_val is None:
+    def timed(dt, lanes):
+        """Keep the fastest seconds per lane over the validation horizon seen so far."""
+        nonlocal lane_s
+        lane_s = dt / lanes if lane_s is None else min(lane_s, dt / lanes)
+
+    def reserve(sets):
+        """Seconds to keep for validating ``sets`` waiting sets, the screen and the test."""
+        if lane_s is None:
             return 0.0
         h = cfg.heldout
         v = cfg.validation
         test = 2 * h.seeds * (1 + len(h.scales)) * h.duration
         scr = 5 * (v.screen_seeds + min(v.screen_nominal, v.screen_seeds)) * v.duration
         scr *= min(2, -(-v.screen_candidates // 4))  # 2 calls
-        lanes = (test + scr) / (3 * len(vs) * v.duration)
-        return 1.3 * per_val * (1 + lanes) + 8.0  # 30 %: calls vary; 8 s: the outputs
+        lanes = (sets + 1) * len(vs) * (sets > 0) + (test + scr) / v.duration
+        return 1.3 * lane_s * lanes + 8.0  # 30 %: calls vary; 8 s: the outputs
 
-    def validate(thetas, sources):
-        nonlocal per_val
+    def validate():
+        """Validate the waiting sets in one forward call."""
+        if not waiting:
+            return
         t1 = time.perf_counter()
-        m, b = problem.forward(np.stack(thetas), vs, vsc, "validation", val_chunk)
+        thetas = np.stack([w[1] for w in waiting])
+        m, b = problem.forward(thetas, vs, vsc, "validation", val_chunk)
         a = assess(m, b, vnom, vstr, cfg.objective)
         dt = time.perf_counter() - t1
-        per_val = dt if per_val is None else min(per_val, dt)
-        timings["per_validation"] = per_val
+        timed(dt, (len(waiting) + 1) * len(vs))
         timings["validation"] += dt
-        for k, (th, src) in enumerate(zip(thetas, sources, strict=True)):
+        for k, (g, th, src) in enumerate(waiting):
             validated.append(
                 {
-                    "generation": gen,
+                    "generation": g,
                     "source": src,
                     **{f: float(getattr(a, f)[k]) for f in VAL_FIELDS},
                     **{f"ratio_u{j + 1}": float(a.ratio[k, j]) for j in range(4)},
@@ -276,6 +295,7 @@ def run_study(
                     "theta": np.asarray(th, np.float64),
                 }
             )
+        waiting.clear()
 
     def best_val():
         """Validation position RMS (m, nominal draws) of the best feasible set so far."""
@@ -287,7 +307,8 @@ def run_study(
             return
         ck = dict(
             fingerprint=_fingerprint(cfg), gen=gen, state=state, history=history,
-            validated=validated, timings=timings, spent=spent(), hard=hard,
+            validated=validated, waiting=waiting, lane_s=lane_s, timings=timings,
+            spent=spent(), hard=hard,
         )  # fmt: skip
         atomic_write(ckpt, pickle.dumps(ck))
 
@@ -304,9 +325,9 @@ def run_study(
             stopped = "seed range"
             break
         if kind == "seconds" and last_gen_s is not None:
-            # the next generation (and its validation, if it has one) must end in time
-            nxt = last_gen_s + (per_val or 0.0) * ((gen + 1) % cfg.validation.every == 0)
-            if spent() + nxt + reserve() > amount:
+            # the next generation must end in time to validate what waits then
+            sets = len(waiting) + 2 * ((gen + 1) % cfg.validation.every == 0)
+            if spent() + last_gen_s + reserve(sets) > amount:
                 break
         frac = gen / amount if kind == "generations" else min(1.0, spent() / amount)
         t1 = time.perf_counter()
@@ -317,7 +338,10 @@ def run_study(
         nominal = nom_short
         short = m, b = problem.forward(ask.thetas, seeds, scales, "train")
         if len(lseeds):
+            t2 = time.perf_counter()
             long = problem.forward(ask.thetas, lseeds, lscales, "validation", val_chunk)
+            if gen or history:  # (not the call that compiled the program)
+                timed(time.perf_counter() - t2, (len(ask.thetas) + 1) * len(lseeds))
             hard = update_hard(hard, lseeds, draw_failures(*long, cfg.objective))
             m, b = _concat(short, long)
             nominal = np.r_[nominal, np.zeros(len(lseeds), bool)]
@@ -364,18 +388,22 @@ def run_study(
                 best = ask.thetas[np.flatnonzero(feas)[np.argmin(a.f[feas])]]
             else:
                 best = fav
-            validate([fav, best], ["favourite", "best of generation"])
-            save()
+            waiting += [(gen, fav.copy(), "favourite"), (gen, best.copy(), "best of generation")]
+            # validate now if the next ones would not fit in the block (or nothing is timed)
+            if lane_s is None or (len(waiting) + 3) * len(vs) > block:
+                validate()
+        save()
         if pause:
             time.sleep(pause)  # tests: time to kill a run between generations
         if progress is not None:
             left = amount - spent() if kind == "seconds" else None
             total = amount if kind == "generations" else None
             progress(gen, total, {"val": best_val(), "left": left, "feasible": int(feas.sum())})
-    if gen and (not validated or validated[-1]["generation"] != gen):
-        fav = strat.favourite(state)
-        validate([fav, fav], ["favourite", "favourite"])
-        validated.pop()
+    last = waiting[-1][0] if waiting else validated[-1]["generation"] if validated else None
+    if gen and last != gen:  # the final favourite is always validated
+        waiting.append((gen, strat.favourite(state).copy(), "favourite"))
+    if waiting:
+        validate()
         save()
     ok = sorted(
         (i for i, v in enumerate(validated) if v["feasible"]), key=lambda i: (validated[i]["f"], i)
@@ -388,4 +416,6 @@ def run_study(
     theta = validated[picked]["theta"] if picked >= 0 else theta0
     timings["total"] = spent()
     timings = dict(timings)
-    return StudyResult(theta, picked, gen, history, validated, timings, stopped, resumed_from)
+    return StudyResult(
+        theta, picked, gen, history, validated, timings, stopped, resumed_from, val_chunk
+    )
