@@ -444,7 +444,7 @@ for label, (rms, ratio, dv) in rows.items():
 # (`gains.toml`, `history.csv`, `validation.csv`, `heldout.json`, figures):
 #
 # ```sh
-# jaxquad tune --controller ptcm --out out/tune_ptcm               # the default problem, 60g
+# jaxquad tune --controller ptcm --out out/tune_ptcm               # the default problem, 80g
 # jaxquad tune sweeps/tune_cmtc.toml --out out/tune_cmtc            # CMTC, same problem
 # jaxquad simulate --config out/tune_ptcm/gains.toml --out out/paper_tuned
 # ```

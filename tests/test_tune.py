@@ -272,7 +272,7 @@ def test_example_tune_configs_parse(path):
 
 def test_the_default_problem():
     cfg = parse_tune_config({})
-    assert (cfg.controller, cfg.method, cfg.budget) == ("ptcm", "cmaes", "60g")
+    assert (cfg.controller, cfg.method, cfg.budget) == ("ptcm", "cmaes", "80g")
     assert cfg.cmaes.popsize == 32
     # the recipe that spells the default out is the default, field for field
     spelled = load_tune_config(ROOT / "sweeps" / "tune_lambda_gamma.toml")

@@ -30,7 +30,7 @@ def add_parser(subparsers):
 
     t.add_argument("--controller", choices=registry.CONTROLLERS, help="overrides the config's")
     t.add_argument("--method", choices=["cmaes", "gradient", "random", "hybrid"])
-    t.add_argument("--budget", help="generations (default 60g) or wall clock (10m, 1h)")
+    t.add_argument("--budget", help="generations (default 80g) or wall clock (10m, 1h)")
     t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pkl")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=run)
@@ -81,7 +81,7 @@ def run(args) -> int:
                        dynamic_ncols=True, bar_format=fmt)  # fmt: skip
         post = {"feasible": info["feasible"], "best_val_rms": "-"}
         if info["val"] == info["val"]:  # not NaN: a feasible set was validated
-            post["best_val_rms"] = f"{1e3 * info['val']:.3f}mm"
+            post["best_val_rms"] = f"{1e3 * info['val']:.3f}mm@g{info['through']}"
         if info["left"] is not None:
             post["left"] = f"{max(0, info['left']):.0f}s"
         bar.set_postfix(post, refresh=False)

@@ -222,8 +222,9 @@ def run_study(
 ):
     """Run the strategy of ``cfg.method`` within ``cfg.budget``; returns a
     :class:`StudyResult`. ``progress(gen, total, info)`` after each generation (``total``
-    an estimate with a wall-clock budget; ``info``: best feasible validation risk, the
-    seconds left)."""
+    an estimate with a wall-clock budget; ``info``: ``val`` the best feasible validation
+    position RMS (m), ``through`` the last generation validated so far (sets wait for a
+    block), ``left`` the seconds left, ``feasible`` the generation's feasible count)."""
     t_start = time.perf_counter() if started is None else started
     kind, amount = parse_budget(cfg.budget)
     theta0 = problem.theta0
@@ -398,7 +399,9 @@ def run_study(
         if progress is not None:
             left = amount - spent() if kind == "seconds" else None
             total = amount if kind == "generations" else None
-            progress(gen, total, {"val": best_val(), "left": left, "feasible": int(feas.sum())})
+            through = validated[-1]["generation"] if validated else 0
+            info = {"val": best_val(), "through": through, "left": left}
+            progress(gen, total, {**info, "feasible": int(feas.sum())})
     last = waiting[-1][0] if waiting else validated[-1]["generation"] if validated else None
     if gen and last != gen:  # the final favourite is always validated
         waiting.append((gen, strat.favourite(state).copy(), "favourite"))
