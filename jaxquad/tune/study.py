@@ -17,8 +17,8 @@ about a third of the cost of one call per generation (docs/tuning.md). The feasi
 validated sets, best first, go through the screen (:func:`screen`: every constraint
 again, on more validation seeds the pick was not chosen on); the first that passes is the
 result (the base gains if none does): every choice is made on training or validation
-draws. The test seeds
-(``heldout``) are only evaluated after the pick (:mod:`jaxquad.tune.heldout`).
+draws. The test seeds (``heldout``) are only evaluated after the pick
+(:mod:`jaxquad.tune.heldout`).
 
 Budget: ``"Ng"`` runs N generations (the same result on every machine); a wall-clock
 budget stops before the next generation would end past it, keeping time for the waiting
@@ -269,13 +269,11 @@ def run_study(
         test = 2 * h.seeds * (1 + len(h.scales)) * h.duration
         scr = 5 * (v.screen_seeds + min(v.screen_nominal, v.screen_seeds)) * v.duration
         scr *= min(2, -(-v.screen_candidates // 4))  # 2 calls
-        lanes = (sets + 1) * len(vs) * (sets > 0) + (test + scr) / v.duration
+        lanes = (test + scr) / v.duration + ((sets + 1) * len(vs) if sets else 0)  # +base
         return 1.3 * lane_s * lanes + 8.0  # 30 %: calls vary; 8 s: the outputs
 
     def validate():
         """Validate the waiting sets in one forward call."""
-        if not waiting:
-            return
         t1 = time.perf_counter()
         thetas = np.stack([w[1] for w in waiting])
         m, b = problem.forward(thetas, vs, vsc, "validation", val_chunk)
@@ -400,8 +398,12 @@ def run_study(
             left = amount - spent() if kind == "seconds" else None
             total = amount if kind == "generations" else None
             through = validated[-1]["generation"] if validated else 0
-            info = {"val": best_val(), "through": through, "left": left}
-            progress(gen, total, {**info, "feasible": int(feas.sum())})
+            n_feas = int(feas.sum())
+            progress(
+                gen,
+                total,
+                {"val": best_val(), "through": through, "left": left, "feasible": n_feas},
+            )
     last = waiting[-1][0] if waiting else validated[-1]["generation"] if validated else None
     if gen and last != gen:  # the final favourite is always validated
         waiting.append((gen, strat.favourite(state).copy(), "favourite"))
