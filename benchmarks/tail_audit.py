@@ -2,8 +2,9 @@
 draws, against Table 2 on the same draws (docs/tuning.md, "The x 1.2 tail against Table 2's
 own"). A *break* is a draw on which the set diverges, or chatters more than
 ``objective.max_seed_ratio`` x Table 2's on a constrained input where Table 2 did not
-diverge. Table 2 is *unhealthy* on a draw where it diverges or chatters above 3x its own
-median over the draws on a constrained input.
+diverge (:func:`jaxquad.tune.objective.draw_failures` of the one set). Table 2 is
+*unhealthy* on a draw where it diverges or chatters above 3x its own median over the
+draws on a constrained input.
 
     .venv/bin/python -m benchmarks.tail_audit DIR [DIR ...] [--seeds 1024]
         [--start 1400000] [--scale 1.2] [--walk 1,0.9,0.8]
@@ -49,6 +50,7 @@ def main() -> None:
     env.default_xla_flags()
     env.compile_cache()
     from jaxquad.tune.config import load_tune_config
+    from jaxquad.tune.objective import draw_failures
     from jaxquad.tune.problem import make_problem
 
     cfg = load_tune_config(a.runs[0] / "config.toml")
@@ -64,16 +66,13 @@ def main() -> None:
     seeds = (a.start + np.arange(a.seeds)).astype(np.int32)
     t0 = time.perf_counter()
     m, b = pb.forward(np.stack(thetas), seeds, np.full(a.seeds, a.scale), "validation", 104)
-    cons = list(cfg.constrained_inputs)
-    ch, ch0 = m["chattering"][:, :, 0][..., cons], b["chattering"][:, 0][:, cons]
+    ch0 = b["chattering"][:, 0][:, list(cfg.constrained_inputs)]
     bd = b["diverged"] > 0
     unhealthy = bd | (ch0 > 3 * np.median(ch0, 0)).any(-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        over = (ch > cfg.objective.max_seed_ratio * ch0[None]).any(-1) & ~bd[None]
     rows = []
     for k, (run, t, gen, rms) in enumerate(labels):
         dv = m["diverged"][k] > 0
-        brk = dv | over[k]
+        brk = draw_failures({n: v[k : k + 1] for n, v in m.items()}, b, cfg.objective) > 0
         rows.append(
             dict(
                 run=run,
