@@ -68,7 +68,7 @@ from jax import Array
 from jaxquad.fuzzy import cross_check
 from jaxquad.fuzzy.scaling import power_of_two_scale as _scale
 from jaxquad.numerics.fusion import materialize
-from jaxquad.numerics.unrolled import unroll
+from jaxquad.numerics.unrolled import broadcast_unrolled, unroll
 
 __all__ = ["type_reduce", "type_reduce_basis", "weighted_average_basis", "METHODS"]
 
@@ -151,7 +151,7 @@ def _basis_rules(theta_l, theta_r, w_lower, w_upper, method: str, axis: int):
             axis,
         )
     lo, up = _normalise_rules(unroll(w_lower, w_axis), unroll(w_upper, w_axis))
-    lo, up = ([jnp.broadcast_to(w, rest) for w in ws] for ws in (lo, up))
+    lo, up = ([broadcast_unrolled(w, rest) for w in ws] for ws in (lo, up))
     tl, tr = (unroll(jnp.broadcast_to(a, shape), axis) for a in (theta_l, theta_r))
     if method == "nie_tan":
         xi_l = xi_r = _divide_rules([a + b for a, b in zip(lo, up, strict=True)])

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-__all__ = ["materialize"]
+__all__ = ["materialize", "materialize_mask"]
 
 
 def materialize(x: Array) -> Array:
@@ -29,3 +29,11 @@ def materialize(x: Array) -> Array:
     """
     one = jnp.maximum(jnp.sign(jnp.abs(jax.lax.stop_gradient(x))), jnp.ones((), x.dtype))
     return x / one
+
+
+def materialize_mask(p: Array) -> Array:
+    """The boolean ``p``, computed once and stored (:func:`materialize` of it as 0/1 in
+    float32, compared back): the backward pass of a checkpointed step reads a mask in every
+    cotangent's ``where``, and XLA:CPU otherwise recomputes its whole ``and`` chain inside
+    each of those fusions. Exact."""
+    return materialize(p.astype(jnp.float32)) > 0.5

@@ -15,12 +15,18 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-__all__ = ["unroll", "axis_sum", "axis_all"]
+__all__ = ["unroll", "axis_sum", "axis_all", "broadcast_unrolled"]
 
 
 def unroll(a: Array, axis: int) -> list[Array]:
-    """The slices of ``a`` along ``axis`` (static length), as a list."""
-    return [jax.lax.index_in_dim(a, i, axis, keepdims=False) for i in range(a.shape[axis])]
+    """The slices of ``a`` along ``axis`` (static length), as a list.
+
+    One ``lax.split``, not n slices: the same slices forward, but its transpose is one
+    concatenate of the n cotangents, where a slice's is a pad to the whole array (n pads and
+    n - 1 adds of the whole array per unrolled axis in the backward pass)."""
+    axis = axis % a.ndim
+    parts = jax.lax.split(a, [1] * a.shape[axis], axis)
+    return [jax.lax.squeeze(p, (axis,)) for p in parts]
 
 
 def axis_sum(a: Array, axis: int) -> Array:
@@ -35,3 +41,34 @@ def axis_all(a: Array, axis: int) -> Array:
     if a.shape[axis] == 0:
         return jnp.all(a, axis)
     return functools.reduce(jnp.logical_and, unroll(a, axis))
+
+
+#: the longest axis :func:`broadcast_unrolled` sums along as a chain (longer ones: a reduce)
+MAX_COPIES = 16
+
+
+def _summed_axes(in_shape: tuple[int, ...], shape: tuple[int, ...]) -> tuple[int, ...]:
+    lead = len(shape) - len(in_shape)
+    return tuple(i for i, m in enumerate(shape) if i < lead or (in_shape[i - lead] == 1 != m))
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
+def broadcast_unrolled(a: Array, shape: tuple[int, ...]) -> Array:
+    """``jnp.broadcast_to(a, shape)``, whose cotangent sums the broadcast axes as chains of
+    adds (:func:`axis_sum`, for axes up to :data:`MAX_COPIES` long) where a broadcast's
+    transpose is a ``reduce`` over a short leading axis, which XLA:CPU leaves scalar inside
+    a fusion. The forward pass is the broadcast itself (reverse mode only: no ``jvp``)."""
+    return jnp.broadcast_to(a, shape)
+
+
+def _bcast_fwd(a, shape):
+    return jnp.broadcast_to(a, shape), jnp.shape(a)
+
+
+def _bcast_bwd(shape, in_shape, ct):
+    for ax in reversed(_summed_axes(in_shape, shape)):
+        ct = axis_sum(ct, ax) if ct.shape[ax] <= MAX_COPIES else jnp.sum(ct, ax)
+    return (jnp.reshape(ct, in_shape),)
+
+
+broadcast_unrolled.defvjp(_bcast_fwd, _bcast_bwd)

@@ -54,7 +54,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from jaxquad.control.core import Controller
-from jaxquad.numerics.fusion import materialize
+from jaxquad.numerics.fusion import materialize, materialize_mask
 from jaxquad.numerics.unrolled import axis_all
 from jaxquad.plant.integrate import plant_step_offset
 from jaxquad.plant.reference import reference_state
@@ -267,12 +267,14 @@ def _parts(controller: Controller, params, sc: Scenario, cfg: SimConfig):
         X_obs = reference_state(ref_t, t) + obs  # the same X_ref(t) as the plant step's (CSE)
         u, ctrl, aux = controller.step(params, ctrl_in, X_obs, t, ref_t, dt, offset=obs)
         # an input outside the envelope ends the run here, and never reaches the plant: the
-        # discarded step stays finite, so its gradient is 0, not 0 * inf
-        u_ok = _input_ok(u, cfg)
+        # discarded step stays finite, so its gradient is 0, not 0 * inf. The masks are
+        # stored once: the backward pass reads them in every cotangent's select, and XLA:CPU
+        # would recompute their chains of ands inside each (gradient 2x slower, measured)
+        u_ok = materialize_mask(_input_ok(u, cfg))
         new = plant_step_offset(sc_t, t, offset, jnp.where(u_ok, u, jnp.zeros_like(u)), dt)
         # tracking error of the true state (the controller saw ``obs``): X_d - X
         e = aux["e"] + (obs - offset)[:6] if cfg.noise else aux["e"]
-        ok = alive & u_ok & _healthy(new, e, cfg)
+        ok = materialize_mask(alive & u_ok & _healthy(new, e, cfg))
         # phi, theta of X_ref are zero: the offset's attitude is the attitude
         pen = envelope_penalty(e, offset, cfg.max_position_error, cfg.max_angle)
         counted = alive & u_ok
