@@ -92,6 +92,9 @@ def test_broadcast_unrolled_is_broadcast_to_and_its_transpose_a_chain_of_adds():
     np.testing.assert_array_equal(g, ct.sum((0, 2))[:, None, :])  # small integers: exact
     prims = _prims(jax.make_jaxpr(jax.vjp(lambda x: broadcast_unrolled(x, shape), a)[1])(ct).jaxpr)
     assert "reduce_sum" not in prims, prims
+    # forward mode too (the type reduction is differentiated both ways)
+    _, t = jax.jvp(lambda x: broadcast_unrolled(x, shape), (a,), (2.0 * a,))
+    np.testing.assert_array_equal(t, jnp.broadcast_to(2.0 * a, shape))
     # an axis longer than MAX_COPIES (the lanes) broadcasts as usual
     wide = broadcast_unrolled(jnp.ones((1, 3)), (64, 3))
     np.testing.assert_array_equal(wide, jnp.ones((64, 3)))

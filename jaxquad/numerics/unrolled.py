@@ -47,28 +47,26 @@ def axis_all(a: Array, axis: int) -> Array:
 MAX_COPIES = 16
 
 
-def _summed_axes(in_shape: tuple[int, ...], shape: tuple[int, ...]) -> tuple[int, ...]:
-    lead = len(shape) - len(in_shape)
-    return tuple(i for i, m in enumerate(shape) if i < lead or (in_shape[i - lead] == 1 != m))
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
-def broadcast_unrolled(a: Array, shape: tuple[int, ...]) -> Array:
-    """``jnp.broadcast_to(a, shape)``, whose cotangent sums the broadcast axes as chains of
-    adds (:func:`axis_sum`, for axes up to :data:`MAX_COPIES` long) where a broadcast's
-    transpose is a ``reduce`` over a short leading axis, which XLA:CPU leaves scalar inside
-    a fusion. The forward pass is the broadcast itself (reverse mode only: no ``jvp``)."""
+def _copies(a: Array, shape: tuple[int, ...]) -> Array:
+    """``jnp.broadcast_to(a, shape)`` as concatenated copies along the axes of up to
+    :data:`MAX_COPIES` entries: its transpose sums the copies as a chain of adds."""
+    a = jnp.reshape(a, (1,) * (len(shape) - a.ndim) + a.shape)
+    for ax, (n, m) in enumerate(zip(a.shape, shape, strict=True)):
+        if n == 1 and 1 < m <= MAX_COPIES:
+            a = jnp.concatenate([a] * m, axis=ax)
     return jnp.broadcast_to(a, shape)
 
 
-def _bcast_fwd(a, shape):
-    return jnp.broadcast_to(a, shape), jnp.shape(a)
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def broadcast_unrolled(a: Array, shape: tuple[int, ...]) -> Array:
+    """``jnp.broadcast_to(a, shape)`` whose tangent is built from copies (:func:`_copies`),
+    so that reverse mode sums the cotangent as a chain of adds: a broadcast's transpose is a
+    ``reduce`` over a short leading axis, which XLA:CPU leaves scalar inside a fusion. The
+    value is the broadcast itself; forward and reverse mode both work."""
+    return jnp.broadcast_to(a, shape)
 
 
-def _bcast_bwd(shape, in_shape, ct):
-    for ax in reversed(_summed_axes(in_shape, shape)):
-        ct = axis_sum(ct, ax) if ct.shape[ax] <= MAX_COPIES else jnp.sum(ct, ax)
-    return (jnp.reshape(ct, in_shape),)
-
-
-broadcast_unrolled.defvjp(_bcast_fwd, _bcast_bwd)
+@broadcast_unrolled.defjvp
+def _broadcast_unrolled_jvp(shape, primals, tangents):
+    (a,), (t,) = primals, tangents
+    return jnp.broadcast_to(a, shape), _copies(t, shape)
