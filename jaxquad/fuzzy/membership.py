@@ -78,7 +78,7 @@ def it2_gaussian(x: Array, p: IT2Gaussian) -> tuple[Array, Array]:
     Upper MF: nearest admissible mean with the widest sigma (1 inside the mean interval).
     Lower MF: farthest admissible mean with the narrowest sigma.
     """
-    # x against every set: copies, so that its cotangent is a chain of adds, not a reduce
+    # x against every set: a broadcast whose cotangent is a chain of adds, not a reduce
     x = broadcast_unrolled(x, jnp.broadcast_shapes(jnp.shape(x), jnp.shape(p.mean_lo)))
     nearest = jnp.clip(x, p.mean_lo, p.mean_hi)
     upper = gaussian(x, nearest, p.sigma_hi)

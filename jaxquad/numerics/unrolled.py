@@ -4,7 +4,8 @@ In the lanes layout (:mod:`jaxquad.sim`) the reduced axes are short leading ones
 entries) and the lanes are innermost. XLA:CPU sends ``reduce`` to a library kernel that is
 slow on such shapes (about 0.3 us per env-step for the 18 reaching-law sums of PTCM alone);
 ``a[0] + a[1] + ...`` is plain elementwise work that fuses with its producers. Same values up
-to the summation order (left to right here).
+to the summation order (left to right here). The same holds for the backward pass, where a
+broadcast's transpose is such a reduce: :func:`broadcast_unrolled` sums it as a chain.
 """
 
 from __future__ import annotations
