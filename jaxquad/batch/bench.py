@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["bench_one", "run", "main_devices", "setup", "REFERENCES"]
+__all__ = ["bench_one", "run", "per_device_count", "table", "header", "setup", "REFERENCES"]
 
 #: the references of ``jaxquad bench --reference``: ``[reference]`` tables
 #: (:mod:`jaxquad.config.reference`), missions of the paper's size and speed
@@ -123,7 +123,8 @@ def bench_one(
     )
 
 
-def _table(rows: list[dict]) -> str:
+def table(rows: list[dict]) -> str:
+    """The rows as the fixed-width table ``jaxquad bench`` prints."""
     head = (
         f"{'ctrl':5} {'reference':10} {'dtype':7} {'dev':>3} {'batch':>6} {'chunk':>6} "
         f"{'lanes':>5} {'steps':>5} {'compile s':>9} {'run s':>8} {'M env-steps/s':>13} "
@@ -152,27 +153,23 @@ def run(
                     if ch is not None and ch > b:
                         continue
                     r = bench_one(c, b, steps, dt, repeats, ch, lanes=ln, reference=ref)
-                    print(_table([r]).splitlines()[-1], flush=True)
+                    print(table([r]).splitlines()[-1], flush=True)
                     rows.append(r)
     return rows
 
 
-def main_devices(args) -> list[dict]:
-    """Run the bench once per requested device count (each in a subprocess with the XLA
-    host-device flag, since the device count is fixed when JAX starts)."""
+def per_device_count(devices, **opts) -> list[dict]:
+    """:func:`run` once per device count in ``devices`` (each in a subprocess with the XLA
+    host-device flag, since the device count is fixed when JAX starts); ``opts``: the
+    keyword arguments of :func:`run` (``dtypes`` as names, ``"float32"`` / ``"float64"``)."""
     rows = []
-    for n in args.devices:
+    for n in devices:
         env = dict(os.environ)
         if jax.default_backend() == "cpu":
             env["XLA_FLAGS"] = (
                 env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n}"
             ).strip()
-        cmd = [
-            sys.executable,
-            "-m",
-            "jaxquad.batch.bench",
-            json.dumps(vars(args) | {"devices": [n]}),
-        ]
+        cmd = [sys.executable, "-m", "jaxquad.batch.bench", json.dumps(opts)]
         out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
         if out.returncode != 0:
             raise RuntimeError(
@@ -194,8 +191,4 @@ if __name__ == "__main__":  # worker: one device count, rows as JSON on the last
     if "float64" in a["dtypes"]:
         jax.config.update("jax_enable_x64", True)
     dts = [jnp.float64 if d == "float64" else jnp.float32 for d in a["dtypes"]]
-    res = run(
-        a["controllers"], a["batches"], a["chunks"], dts, a["steps"], a["repeats"], a.get("lanes"),
-        a.get("references", ["helix"]),
-    )  # fmt: skip
-    print(json.dumps(res))
+    print(json.dumps(run(**{**a, "dtypes": dts})))

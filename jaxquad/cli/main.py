@@ -107,20 +107,13 @@ def _bench(args) -> int:
             raise UsageError(f"--reference: {r!r} is not one of {', '.join(bench.REFERENCES)}")
     if args.json:
         _check_out_dir(str(Path(args.json).parent) or ".")
-    opts = dict(
-        controllers=args.controllers,
-        batches=args.batches,
-        chunks=args.chunks,
-        lanes=args.lanes,
-        dtypes=args.dtypes,
-        steps=args.steps,
-        repeats=args.repeats,
-        devices=args.devices,
-        references=args.reference,
-    )
     print(bench.header(), flush=True)
-    rows = bench.main_devices(argparse.Namespace(**opts))
-    print(bench._table(rows))
+    rows = bench.per_device_count(
+        args.devices, controllers=args.controllers, batches=args.batches, chunks=args.chunks,
+        lanes=args.lanes, dtypes=args.dtypes, steps=args.steps, repeats=args.repeats,
+        references=args.reference,
+    )  # fmt: skip
+    print(bench.table(rows))
     if args.json:
         write_json(args.json, {"header": bench.header(), "rows": rows})
         print(f"wrote {args.json}")

@@ -52,7 +52,7 @@ def add_parser(subparsers):
 
 
 def _flags(args) -> dict:
-    import jaxquad as jq
+    from jaxquad.config import ConfigError
 
     for flag, v, ok, rng in (
         ("--seeds", args.seeds, lambda x: 0 < x < 2**31, "1 <= N < 2**31"),
@@ -60,7 +60,7 @@ def _flags(args) -> dict:
         ("--chunk", args.chunk, lambda x: x > 0, "N >= 1"),
     ):
         if v is not None and not ok(v):
-            raise jq.ConfigError(f"{flag} {v}: out of range, need {rng}")
+            raise ConfigError(f"{flag} {v}: out of range, need {rng}")
     from jaxquad.control import registry
 
     both = list(registry.CONTROLLERS)

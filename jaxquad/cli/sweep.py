@@ -43,44 +43,40 @@ def add_parser(subparsers):
 
 
 def parse_shard(text: str) -> tuple[int, int]:
-    import jaxquad as jq
+    from jaxquad.config import ConfigError
 
     i, sep, n = text.partition("/")
     try:
         i, n = int(i), int(n)
     except ValueError:
-        raise jq.ConfigError(f"--shard {text!r}: expected i/n with integers") from None
+        raise ConfigError(f"--shard {text!r}: expected i/n with integers") from None
     if not sep or n < 1 or not 0 <= i < n:
-        raise jq.ConfigError(f"--shard {text!r}: need 0 <= i < n")
+        raise ConfigError(f"--shard {text!r}: need 0 <= i < n")
     return i, n
 
 
 def _processes(args) -> tuple[int, int] | None:
-    import jaxquad as jq
+    from jaxquad.config import ConfigError
 
     given = [args.coordinator, args.num_processes, args.process_id]
     if all(v is None for v in given):
         return None
     if any(v is None for v in given):
-        raise jq.ConfigError("--coordinator, --num-processes and --process-id go together")
+        raise ConfigError("--coordinator, --num-processes and --process-id go together")
     if args.num_processes < 1 or not 0 <= args.process_id < args.num_processes:
-        raise jq.ConfigError("--process-id must satisfy 0 <= I < --num-processes >= 1")
+        raise ConfigError("--process-id must satisfy 0 <= I < --num-processes >= 1")
     host, _, port = args.coordinator.rpartition(":")
     if not host or not port.isdigit():
-        raise jq.ConfigError(f"--coordinator {args.coordinator!r}: expected HOST:PORT")
+        raise ConfigError(f"--coordinator {args.coordinator!r}: expected HOST:PORT")
     return args.process_id, args.num_processes
 
 
-def _barrier(name: str, out: Path, text: str) -> None:
-    """All processes meet (jax.distributed's coordination service; else poll config.toml)."""
-    try:
-        from jax._src import distributed
+def _barrier(name: str) -> None:
+    """All processes of the ``jax.distributed`` job meet here (JAX's public
+    ``multihost_utils.sync_global_devices``: a collective over every process's devices)."""
+    from jax.experimental import multihost_utils
 
-        distributed.global_state.client.wait_at_barrier(f"jaxquad_sweep_{name}", 600_000)
-    except (ImportError, AttributeError):
-        cfg = out / "config.toml"
-        while not (cfg.exists() and cfg.read_text() == text):
-            time.sleep(0.2)
+    multihost_utils.sync_global_devices(f"jaxquad_sweep_{name}")
 
 
 def run(args) -> int:
@@ -107,11 +103,11 @@ def run(args) -> int:
     check_job(out, text, args.resume, args.force, what="sweep")
     pid, nproc = procs or (0, 1)
     if nproc > 1:
-        _barrier("checked", out, text)
+        _barrier("checked")
     if pid == 0:
         prepare_job(out, text, args.force, OWNED)
     if nproc > 1:
-        _barrier("prepared", out, text)
+        _barrier("prepared")
     mine = runner.select(plan, shard, (pid, nproc))
     shard_ids = runner.select(plan, shard)
     print(

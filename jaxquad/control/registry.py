@@ -9,9 +9,10 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from jaxquad.control.cmtc import CMTCParams, cmtc
+from jaxquad.control.params import CMTCGains, PTCMGains
 from jaxquad.control.ptcm import PTCMParams, ptcm
 
-__all__ = ["CONTROLLERS", "build", "register"]
+__all__ = ["CONTROLLERS", "GAINS", "build", "register"]
 
 
 def _ptcm(cfg):
@@ -28,12 +29,16 @@ def _cmtc(cfg):
 _BUILDERS: dict[str, Callable] = {"ptcm": _ptcm, "cmtc": _cmtc}
 #: the registered controller names, in registration order
 CONTROLLERS: tuple[str, ...] = tuple(_BUILDERS)
+#: each controller's gains NamedTuple (its fields are what a tuner or a sweep may set)
+GAINS: dict[str, type] = {"ptcm": PTCMGains, "cmtc": CMTCGains}
 
 
-def register(name: str, builder: Callable) -> None:
-    """Add ``builder(cfg) -> (controller, params)`` under ``name``."""
+def register(name: str, builder: Callable, gains: type) -> None:
+    """Add ``builder(cfg) -> (controller, params)`` under ``name``, ``gains`` the
+    NamedTuple of its ``params.gains``."""
     global CONTROLLERS
     _BUILDERS[name] = builder
+    GAINS[name] = gains
     CONTROLLERS = tuple(_BUILDERS)
 
 

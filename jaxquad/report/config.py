@@ -41,6 +41,7 @@ from jaxquad.config.sections import (
 )
 from jaxquad.config.sections import Sim as _SweepSim
 from jaxquad.config.sections import Strict as _M
+from jaxquad.control import registry
 from jaxquad.jobs.record import to_toml
 from jaxquad.plant.family import check_family
 from jaxquad.report.sets import (
@@ -80,10 +81,9 @@ class Presentation(_M):
 
 
 class ReportConfig(JobSections, _M):
-    controllers: Annotated[list[Literal["ptcm", "cmtc"]], Field(min_length=1)] = [
-        "ptcm",
-        "cmtc",
-    ]
+    controllers: Annotated[list[Literal[registry.CONTROLLERS]], Field(min_length=1)] = list(
+        registry.CONTROLLERS
+    )
     base_config: str | None = None
     gains: str | None = None
     base: dict = {}
@@ -190,7 +190,7 @@ def load_report_config(
     specs = [gains] if isinstance(gains, str) else list(gains or [])
     if is_comparison(specs):
         ctrls = data.get("controllers", ReportConfig.model_fields["controllers"].default)
-        if not isinstance(ctrls, list) or len(ctrls) != 1 or ctrls[0] not in ("ptcm", "cmtc"):
+        if not isinstance(ctrls, list) or len(ctrls) != 1 or ctrls[0] not in registry.CONTROLLERS:
             raise ConfigError(
                 "--gains: comparing gain sets needs one controller: add --controller ptcm "
                 "or --controller cmtc (--controller both compares the controllers)"
@@ -198,7 +198,7 @@ def load_report_config(
         data["sets"] = gain_sets_from_flags(specs, ctrls[0])
     elif specs:
         frag = read_toml(specs[0], "--gains file")
-        extra = set(frag) - {"ptcm", "cmtc"}
+        extra = set(frag) - set(registry.CONTROLLERS)
         if extra or not frag:
             raise ConfigError(
                 f"--gains '{specs[0]}': a tuner gains.toml has only [ptcm] / [cmtc] tables"

@@ -22,6 +22,7 @@ from pydantic import Field
 from jaxquad.config import parse_config, read_toml
 from jaxquad.config.schema import Config, ConfigError
 from jaxquad.config.sections import Strict, merge
+from jaxquad.control import registry
 
 __all__ = [
     "LABEL", "Entry", "GainSet", "entries", "gain_sets_from_flags", "is_comparison",
@@ -71,7 +72,7 @@ def resolve_sets(cfg, base_cfg: Config, root: Path | None) -> None:
         if s.label in seen:
             _fail(f"sets[{i}].label", f"repeated label '{s.label}'")
         seen.add(s.label)
-        other = next((c for c in ("ptcm", "cmtc") if c != name and getattr(s, c)), None)
+        other = next((c for c in registry.CONTROLLERS if c != name and getattr(s, c)), None)
         if other:
             _fail(f"sets[{i}].{other}", f"the sets compare {name}: no [{other}] gains here")
         gains = {}
@@ -89,7 +90,7 @@ def resolve_sets(cfg, base_cfg: Config, root: Path | None) -> None:
 
 def _gains_table(frag: dict, name: str, what: str) -> dict:
     """The ``[name]`` table of a tuner gains.toml ``frag`` (only [ptcm] / [cmtc] tables)."""
-    extra = set(frag) - {"ptcm", "cmtc"}
+    extra = set(frag) - set(registry.CONTROLLERS)
     if extra:
         raise ConfigError(f"{what}: a tuner gains.toml has only [ptcm] / [cmtc] tables, "
                           f"got {sorted(extra)}")  # fmt: skip

@@ -28,6 +28,7 @@ from jaxquad.config.sections import (
     base_config,
     base_data,
 )
+from jaxquad.control import registry
 
 __all__ = [
     "SweepConfig",
@@ -80,7 +81,7 @@ class Parameter(Strict):
 
 
 class SweepConfig(JobSections, Strict):
-    controllers: Annotated[list[Literal["ptcm", "cmtc"]], Field(min_length=1)] = ["ptcm"]
+    controllers: Annotated[list[Literal[registry.CONTROLLERS]], Field(min_length=1)] = ["ptcm"]
     base_config: str | None = None  # a simulate config (plant, design, gains)
     gains: str | None = None  # a tuner gains.toml ([ptcm] / [cmtc] fragment)
     base: dict = {}  # inline simulate config, merged last (the resolved config uses it)

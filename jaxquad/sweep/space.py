@@ -34,12 +34,13 @@ from typing import NamedTuple
 import numpy as np
 
 from jaxquad.config.schema import ConfigError
-from jaxquad.control.params import AXES, CMTCGains, PTCMGains
+from jaxquad.control import registry
+from jaxquad.control.params import AXES
 from jaxquad.plant.family import RANGE_FIELDS, DisturbanceFamily
 
 __all__ = ["Target", "Space", "target", "points"]
 
-_GAINS = {"ptcm": PTCMGains, "cmtc": CMTCGains}
+_GAINS = registry.GAINS
 DESIGN_FIELDS = {
     "edot_scale": AXES,
     "s_scale": AXES,

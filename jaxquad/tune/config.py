@@ -26,6 +26,7 @@ from jaxquad.config.schema import (
 from jaxquad.config.sections import FieldError as _Field
 from jaxquad.config.sections import Strict as _M
 from jaxquad.config.sections import absolute_path, with_reference
+from jaxquad.control import registry
 from jaxquad.control.params import AXES
 from jaxquad.jobs.record import drop_none, to_toml
 from jaxquad.plant.family import DisturbanceFamily, check_family
@@ -51,10 +52,7 @@ Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
 Frac = Annotated[float, Field(gt=0, lt=1)]
 
 #: tunable gain fields per controller (every field of its gains NamedTuple)
-GAIN_FIELDS = {
-    "ptcm": ("lam", "gamma_f", "gamma_g", "gamma_eta", "gamma_alpha", "gamma_mu", "N", "vartheta"),
-    "cmtc": ("lam", "gamma_f", "gamma_g", "alpha", "beta", "vartheta"),
-}
+GAIN_FIELDS = {name: gains._fields for name, gains in registry.GAINS.items()}
 #: the default decision variables: the sliding slopes and the learning rates, all axes
 DEFAULT_VARIABLES = {
     "ptcm": ("lam", "gamma_f", "gamma_eta", "gamma_alpha", "gamma_mu"),
@@ -166,7 +164,7 @@ class Hybrid(_M):
 
 
 class TuneConfig(_M):
-    controller: Literal["ptcm", "cmtc"] = "ptcm"
+    controller: Literal[registry.CONTROLLERS] = "ptcm"
     method: Literal["cmaes", "gradient", "random", "hybrid"] = "cmaes"
     budget: str = "80g"  # generations ("80g": not tied to CPU speed) or wall clock ("10m")
     dtype: Literal["float32", "float64"] = "float32"
