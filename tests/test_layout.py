@@ -129,3 +129,17 @@ def test_jobs_import_the_modules_they_use_not_the_facade():
     bad = {(m, i) for m, deps in GRAPH.items() if _floor(m) in UPPER | {"jobs"} for i in deps}
     bad = {(m, i) for m, i in bad if i == "jaxquad"}
     assert not bad, sorted(bad)
+
+
+def test_no_module_imports_jax_private_modules():
+    """The package uses JAX's public API only (``jax._src`` moves between releases)."""
+    bad = []
+    for p in FILES:
+        for node in ast.walk(ast.parse(p.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+            bad += [(_module(p), n) for n in names if n.startswith("jax._src")]
+    assert not bad, sorted(set(bad))
