@@ -242,7 +242,6 @@ def test_resume_refuses_another_configuration(smoke_run, tmp_path, capsys):
         ({"cmaes": {"sigma": 0}}, "cmaes.sigma"),
         ({"random": {"box": [2.0, 3.0]}}, "random.box"),
         ({"gradient": {"optimizer": "lbfgs"}}, "gradient.optimizer"),
-        ({"gradient": {"line": [-1.0]}}, "gradient.line[0]"),
         ({"hybrid": {"switch": 1.0}}, "hybrid.switch"),
         ({"hybrid": {"length": 1.5}}, "hybrid.length"),
         ({"hybrid": {"mode": "blend"}}, "hybrid.mode"),
@@ -505,32 +504,6 @@ def test_random_search_is_sobol_in_the_box_and_resumable():
 
     u = qmc.Sobol(2, scramble=True, seed=0).random(16)[8:]
     np.testing.assert_allclose(b.thetas, theta0 + np.log(0.25) + u * np.log(16.0), rtol=1e-13)
-
-
-def test_line_search_moves_to_the_best_feasible_candidate_along_the_last_update():
-    """``gradient.line``: the candidates are ``theta + a u`` (``u`` the last optax update,
-    here SGD's ``-0.1 grad``), and the iterate moves to the best feasible one; a step that
-    breaks the constraint is not taken."""
-    x0 = np.array([0.5, -0.2, 0.1])
-    lo, hi = np.full(3, -2.0), np.full(3, 2.0)
-    s = strategies.Gradient(x0, lo, hi, "sgd", 0.1, 10.0, 1.0, 0.0, line=(0, 1, 2, 4))
-    st = s.init()
-    a = s.ask(st, 0.0)
-    assert a.grad and np.array_equal(a.at, x0) and np.array_equal(a.thetas, np.tile(x0, (4, 1)))
-    g = np.array([-2.0, 1.0, 0.5])
-    told = _quadratic_tell(a.thetas, np.zeros(3), 9.0)._replace(loss=0.0, g=np.zeros(4), grad=g)
-    st = s.tell(st, a, told)
-    b = s.ask(st, 0.0)
-    u = -0.1 * g
-    np.testing.assert_allclose(b.thetas, x0 + np.array([0, 1, 2, 4])[:, None] * u, rtol=1e-15)
-    # f = |theta - target|^2 falls with a up to a = 4, but theta_0 = 0.5 + 0.2 a <= 0.85
-    # holds for a <= 1.75 only: a = 1 is the best feasible candidate
-    told = _quadratic_tell(b.thetas, x0 + 5 * u, 0.85)._replace(loss=0.0, g=np.zeros(4), grad=g)
-    st = s.tell(st, b, told)
-    np.testing.assert_allclose(st["theta"], x0 + u, rtol=1e-15)
-    assert st["step"] == 1.0 and s.describe(st)["step"] == 1.0
-    c = s.ask(st, 0.0)
-    np.testing.assert_allclose(c.at, x0 + u, rtol=1e-15)
 
 
 def test_hybrid_switches_at_its_share_of_the_budget():

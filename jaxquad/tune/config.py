@@ -151,9 +151,6 @@ class Gradient(_M):
     penalty: Pos = 10.0  # augmented Lagrangian mu
     dual_step: Pos = 1.0  # multiplier step per unit of g after each gradient step
     remat_block: NonNeg | None = None  # None: ~sqrt(steps); 0: step checkpoints only
-    # step multipliers: each generation tries theta + a u for every a (u: the last optax
-    # update) on the training draws and moves to the best, feasibility first; None: one step
-    line: Annotated[list[Annotated[float, Field(ge=0, le=16)]], Field(max_length=8)] | None = None
 
 
 class Hybrid(_M):

@@ -23,8 +23,9 @@ def make(cfg, theta0, lo, hi) -> Strategy:
     if cfg.method == "random":
         return RandomSearch(theta0, lo, hi, cfg.random.popsize, cfg.random.box, cfg.seed)
     g = cfg.gradient
-    rates = (g.optimizer, g.learning_rate, g.clip_norm, g.penalty, g.dual_step)
-    grad = Gradient(theta0, lo, hi, *rates, g.line or ())
+    grad = Gradient(
+        theta0, lo, hi, g.optimizer, g.learning_rate, g.clip_norm, g.penalty, g.dual_step
+    )
     if cfg.method == "gradient":
         return grad
     h = cfg.hybrid
