@@ -118,3 +118,23 @@ def test_load_config_float32():
         if jnp.issubdtype(leaf.dtype, jnp.floating):
             assert leaf.dtype == jnp.float32, leaf
     assert not jax.config.jax_enable_x64  # building float32 pytrees switches nothing on
+
+
+def test_gradient_step_under_float32_warns_nothing_and_matches_a_hand_adam_step():
+    """The optax loop's step with x64 off (the tuner's default): no dtype warning (the
+    gradient arrives as float64 NumPy; optax used to cast it back with ``astype``), and the
+    first Adam step is ``-lr sign(g)`` up to Adam's eps (a hand computation)."""
+    import warnings
+
+    from jaxquad.tune import objective, strategies
+
+    x0 = np.array([0.3, -0.1, 0.2])
+    s = strategies.Gradient(x0, x0 - 2, x0 + 2, "adam", 0.03, 10.0, 10.0, 1.0)
+    z = np.zeros((1, 4))
+    a = objective.Assessment(np.zeros(1), z, z, np.zeros(1), np.zeros(1), np.zeros(1))
+    g = np.array([0.1, -0.2, 3.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        st = s.init()
+        st = s.tell(st, s.ask(st, 0.0), strategies.Told(a, 0.0, np.zeros(4), g))
+    np.testing.assert_allclose(st["theta"], x0 - 0.03 * np.sign(g), rtol=0, atol=1e-6)

@@ -9,6 +9,7 @@ non-finite gradient skips the step."""
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import optax
 
@@ -39,7 +40,8 @@ class Gradient:
     def tell(self, state, ask: Ask, told: Told):
         if not np.all(np.isfinite(told.grad)):
             return dict(state, skipped=state["skipped"] + 1)
-        upd, opt = self.tx.update(told.grad, state["opt"], state["theta"])
+        grad = jnp.asarray(told.grad)  # JAX's dtype: optax casts to its leaves' dtype
+        upd, opt = self.tx.update(grad, state["opt"], state["theta"])
         theta = np.clip(np.asarray(optax.apply_updates(state["theta"], upd)), self.lo, self.hi)
         lam = np.maximum(0.0, state["lam"] + self.eta * np.nan_to_num(told.g))
         opt = jax.tree.map(np.asarray, opt)  # host arrays: the checkpoint pickles them
