@@ -40,7 +40,6 @@ from jaxquad.plant.family import RANGE_FIELDS, DisturbanceFamily
 
 __all__ = ["Target", "Space", "target", "points"]
 
-_GAINS = registry.GAINS
 DESIGN_FIELDS = {
     "edot_scale": AXES,
     "s_scale": AXES,
@@ -119,7 +118,7 @@ def target(name: str, controllers, where: str, tables=None) -> Target:
 
 
 def _gains_fields(controller: str) -> tuple[str, ...]:
-    return _GAINS[controller]._fields
+    return registry.GAINS[controller]._fields
 
 
 def _axis(sub: str, labels, name: str, where: str) -> int | None:
