@@ -30,6 +30,7 @@ from helpers import cli_env
 import jaxquad as jq
 from jaxquad.cli import main
 from jaxquad.tune import load_tune_config, objective, parse_tune_config, strategies
+from jaxquad.tune.config import PROBLEM_DESIGN
 from jaxquad.tune.heldout import SEED_COLUMNS
 from jaxquad.tune.study import (
     run_study,
@@ -37,6 +38,7 @@ from jaxquad.tune.study import (
     train_draws,
     update_hard,
     validation_draws,
+    walked,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -304,11 +306,11 @@ def test_splits_are_disjoint_for_every_generation():
     assert list(lseeds) == [1082, 1083, 1084, 1085, 1017, 1040]
     _, (lseeds, _) = train_draws(cfg, 3, {1017: 5})
     assert list(lseeds) == [1082, 1083, 1084, 1085, 1017, 1087]
-    # the screen: 64 seeds nominal, the same 64 x 1.2
+    # the screen: the first 64 of its 512 seeds nominal, all 512 x 1.2
     seeds, scales, nominal, stressed = screen_draws(cfg)
     s0 = cfg.validation.seed_start + cfg.validation.seeds
-    assert np.array_equal(seeds, np.r_[np.arange(s0, s0 + 64), np.arange(s0, s0 + 64)])
-    assert np.array_equal(scales, np.r_[np.ones(64), np.full(64, 1.2)])
+    assert np.array_equal(seeds, np.r_[np.arange(s0, s0 + 64), np.arange(s0, s0 + 512)])
+    assert np.array_equal(scales, np.r_[np.ones(64), np.full(512, 1.2)])
     assert nominal.sum() == 64 and np.array_equal(stressed, ~nominal)
 
 
@@ -683,11 +685,11 @@ def test_the_pick_is_the_best_set_feasible_on_validation():
     assert res.picked == best and np.array_equal(res.theta, res.validated[best]["theta"])
     # validation draws: 16 seeds twice (nominal, x 1.2); the 8 sets wait and go in one call
     # (block: 4 rounds x 1 worker x 96 lanes; 8 sets and the base are 288); training: 16
-    # draws over 20 s and 4 + 2 (replay) over the validation horizon; the screen: 4 sets x
-    # 64 seeds, each nominal and x 1.2
+    # draws over 20 s and 4 + 2 (replay) over the validation horizon; the screen: the best
+    # set at 4 walk fractions x 64 nominal and 512 x 1.2 draws
     val_calls = [c for c in fake.calls if c[0] == "validation" and c[2] == 32]
     assert val_calls == [("validation", 8, 32)] and ("train", 6, 16) in fake.calls
-    assert ("validation", 6, 6) in fake.calls and ("validation", 4, 128) in fake.calls
+    assert ("validation", 6, 6) in fake.calls and ("validation", 4, 576) in fake.calls
 
 
 def test_waiting_sets_survive_a_kill_and_are_validated_once(tmp_path):
@@ -769,6 +771,56 @@ def test_the_screen_rechecks_the_seed_mean_limit_on_fresh_seeds():
         if v.get("screen_nominal") == 0:
             sc = res.validated[res.picked]["screen"]
             assert sc["passed"] and sc["fails"] == "" and np.isnan(sc["ratio"][1])
+
+
+class _ReachProblem(_FakeProblem):
+    """:class:`_FakeProblem` whose stressed screen draws (seeds 1 000 016+ at x 1.2)
+    diverge for the sets farther than ``R`` from the base gains (theta0 = 0)."""
+
+    R = 0.25
+
+    def forward(self, thetas, seeds, scales, section="train", chunk=None):
+        m, b = super().forward(thetas, seeds, scales, section, chunk)
+        on = (seeds >= 1_000_016) & (np.asarray(scales) == 1.2)
+        far = np.linalg.norm(thetas, axis=1) > self.R
+        m["diverged"] = m["diverged"] | (far[:, None] & on[None])
+        return m, b
+
+
+def test_the_screen_walks_the_candidates_back_toward_the_base_gains():
+    """``screen_walk``: the best validated set is screened at t = 1, 0.8, .., 0.2 of the
+    way from the base gains; the pick is ``t theta`` (theta0 = 0) for the largest t with
+    ``t |theta| <= R`` (closed form), and every larger t failed on divergence. Without the
+    walk the same problem picks the best feasible set within R."""
+    walk = [1.0, 0.8, 0.6, 0.4, 0.2]
+    base = {"budget": "12g", "cmaes": {"popsize": 6}, "heldout": {"seeds": 0}}
+    res = run_study(
+        parse_tune_config({**base, "validation": {"screen_walk": walk}}), _ReachProblem()
+    )
+    val = res.validated
+    order = sorted((i for i, v in enumerate(val) if v["feasible"]), key=lambda i: val[i]["f"])
+    best = val[order[0]]["theta"]
+    r = np.linalg.norm(best)
+    assert r > _ReachProblem.R  # (the problem makes the walk bind)
+    t = max(x for x in walk if x * r <= _ReachProblem.R)
+    assert res.picked == order[0] and res.walk == t
+    assert np.array_equal(res.theta, t * best)
+    entries = val[order[0]]["screen_walk"]
+    assert [e["t"] for e in entries] == [x for x in walk if x >= t]
+    assert all(not e["passed"] and e["fails"].endswith("diverged") for e in entries[:-1])
+    assert val[order[0]]["screen"] == entries[-1] and entries[-1]["passed"]
+    bare = run_study(parse_tune_config(base), _ReachProblem())
+    near = [i for i in order if np.linalg.norm(val[i]["theta"]) <= _ReachProblem.R]
+    assert bare.picked == near[0] and bare.walk == 1.0  # the best set within R itself
+    assert np.array_equal(bare.theta, val[near[0]]["theta"])
+
+
+def test_walked_is_the_set_itself_at_t_1():
+    rng = np.random.default_rng(0)
+    theta0, theta = rng.normal(size=30), rng.normal(size=30)
+    assert walked(theta0, theta, 1.0) is not None
+    assert np.array_equal(walked(theta0, theta, 1.0), theta)  # bit for bit
+    np.testing.assert_allclose(walked(theta0, theta, 0.25), 0.75 * theta0 + 0.25 * theta)
 
 
 def test_ratio_bound_se_against_the_bootstrap():
@@ -998,8 +1050,8 @@ def test_training_and_test_missions_fly_their_references(tmp_path):
     """The top-level test sections fly the training mission (``[reference]``: lemniscates)
     and ``missions.helix`` the Section 5 helix: Table 2's per-seed numbers of each equal an
     independent ``jq.evaluate`` of the base gains on that mission's scenario (same seeds,
-    family and horizon), and each mission's improvement is recomputed from
-    ``heldout_missions.csv``."""
+    family and horizon; the command filter at PROBLEM_DESIGN's 60 rad/s), and each
+    mission's improvement is recomputed from ``heldout_missions.csv``."""
     from jaxquad.tune import load_tune_config, tune
 
     path = tmp_path / "missions.toml"
@@ -1021,6 +1073,9 @@ def test_training_and_test_missions_fly_their_references(tmp_path):
         (jq.make("ptcm")[2], rows),
     ):
         ctrl, params, _ = jq.make("ptcm")
+        d = params.design  # the tuning problem's command filter (PROBLEM_DESIGN)
+        w = jnp.asarray(PROBLEM_DESIGN["filter_omega"], d.filter_omega.dtype)
+        params = params._replace(design=d._replace(filter_omega=w))
         m = jq.evaluate(ctrl, params, scenario, seeds, cfg=sim)
         want = np.asarray(m.ms[0, :, 0][:, [0, 4, 5]], np.float64)
         got = np.array(
@@ -1056,3 +1111,24 @@ def test_bad_missions_name_the_field(tmp_path, section, field):
     path.write_text("\n".join(f"{k} = {_toml(v)}" for k, v in section.items()) + "\n")
     with pytest.raises(jq.ConfigError, match=f"config field '{field}'"):
         load_tune_config(path)
+
+
+def test_gains_toml_records_the_design_the_gains_were_tuned_with(tmp_path):
+    """A base with the command filter at 60 rad/s: ``gains.toml`` carries ``[design]
+    filter_omega = 60`` (and nothing else of the design), so ``jaxquad simulate --config``
+    flies the gains with it; the default design writes no table."""
+    from jaxquad.config import load_config, parse_config
+    from jaxquad.config.schema import design_changes
+    from jaxquad.tune.outputs import gains_toml
+
+    cfg = parse_config({"design": {"filter_omega": 60.0, "att_scale": [0.5, 0.25]}})
+    assert design_changes(cfg) == {"filter_omega": 60.0, "att_scale": [0.5, 0.25]}
+    assert design_changes(parse_config({})) == {}
+    g = jq.ptcm_gains()._replace(lam=np.full(6, 7.25))
+    path = tmp_path / "gains.toml"
+    path.write_text(gains_toml("ptcm", g, "tuned", design_changes(cfg)))
+    back = load_config(path)
+    assert back.design.filter_omega == 60.0 and back.design.att_scale == [0.5, 0.25]
+    assert back.design.filter_zeta == parse_config({}).design.filter_zeta
+    assert back.ptcm.lam == [7.25] * 6
+    assert "[design]" not in gains_toml("ptcm", g, "tuned", design_changes(parse_config({})))

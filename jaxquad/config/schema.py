@@ -35,7 +35,8 @@ from jaxquad.fuzzy import METHODS
 from jaxquad.plant.scenario import Scenario
 
 __all__ = [
-    "Config", "ConfigError", "load_config", "parse_config", "enable_x64_if_needed", "format_error",
+    "Config", "ConfigError", "design_changes", "enable_x64_if_needed", "format_error",
+    "load_config", "parse_config",
 ]  # fmt: skip
 
 Vec6 = Annotated[list[float], Field(min_length=6, max_length=6)]
@@ -154,6 +155,14 @@ class DesignSection(_M):
     _pos = field_validator("edot_scale", "s_scale")(
         classmethod(lambda cls, v: _positive("the scales")(v))
     )
+
+
+def design_changes(config: Config) -> dict:
+    """The ``[design]`` fields of ``config`` that differ from the defaults (what a tuner
+    ``gains.toml`` records beside the gains, so they fly with the design they were tuned
+    for)."""
+    default = DesignSection().model_dump()
+    return {k: v for k, v in config.design.model_dump().items() if v != default[k]}
 
 
 class Config(_M):

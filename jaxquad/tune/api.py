@@ -10,6 +10,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from jaxquad.config.schema import design_changes
+from jaxquad.tune.config import mission_config
+
 __all__ = ["TuneOutcome", "tune", "HISTORY_FIXED", "VALIDATION_FIXED"]
 
 HISTORY_FIXED = ("generation", "feasible", "best_f", "best_rms", "min_violation", "loss")
@@ -22,7 +25,7 @@ VALIDATION_FIXED = (
 VALIDATION_COLUMNS = (
     *VALIDATION_FIXED, "picked", "fails",
     "screen_passed", "screen_diverged", "screen_ratio_u2", "screen_ratio_u3", "screen_ratio_u4",
-    "screen_worst_u2", "screen_worst_u3", "screen_worst_u4", "screen_fails",
+    "screen_worst_u2", "screen_worst_u3", "screen_worst_u4", "screen_fails", "screen_t",
 )  # fmt: skip
 
 
@@ -98,10 +101,14 @@ def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals, by_missio
             f"generation {v['generation']} ({v['source']}), validation position RMS "
             f"{1e3 * v['rms']:.3f} mm, feasible"
         )
+        if res.walk != 1:
+            header += f"; walked back to t = {res.walk:g} toward the base gains (the screen)"
     else:
         header = f"jaxquad tune ({cfg.controller}, {cfg.method}): "
         header += "no set was feasible on validation: base gains"
-    outputs.atomic_write(out / "gains.toml", outputs.gains_toml(cfg.controller, tuned, header))
+    design = design_changes(mission_config(cfg, None))  # fly the gains with their design
+    gains = outputs.gains_toml(cfg.controller, tuned, header, design)
+    outputs.atomic_write(out / "gains.toml", gains)
     extra = sorted({k for h in res.history for k in h} - set(HISTORY_FIXED) - {"theta"})
     cols = (*HISTORY_FIXED, *extra, *names)
     rows = [
@@ -114,10 +121,10 @@ def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals, by_missio
     for i, v in enumerate(res.validated):
         row = [v[c] for c in VALIDATION_FIXED]
         sc = v.get("screen")
-        scr = [-1, -1, *[float("nan")] * 6, ""]
+        scr = [-1, -1, *[float("nan")] * 6, "", float("nan")]
         if sc is not None:
             scr = [int(sc["passed"]), sc["diverged"], *sc["ratio"][1:], *sc["worst"][1:]]
-            scr.append(sc["fails"])
+            scr += [sc["fails"], sc.get("t", 1.0)]
         vrows.append(row + [i == res.picked, v["fails"], *scr, *np.exp(v["theta"])])
     outputs.write_table(
         out / "validation.csv",
@@ -140,6 +147,7 @@ def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals, by_missio
         "validated": len(res.validated),
         "picked": None if res.picked < 0 else res.validated[res.picked]["generation"],
         "picked_source": None if res.picked < 0 else res.validated[res.picked]["source"],
+        "picked_walk": None if res.picked < 0 else res.walk,
     }
     outputs.write_json(out / "study.json", study)
     if res.history:

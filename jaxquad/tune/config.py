@@ -1,7 +1,8 @@
 """TOML schema of ``jaxquad tune`` (pydantic, ``extra="forbid"``: unknown keys are errors).
 
 Every section is optional: ``TuneConfig()`` is the default problem (PTCM; lam, gamma_f,
-gamma_eta, gamma_alpha, gamma_mu on all axes; separable CMA-ES; 40 generations).
+gamma_eta, gamma_alpha, gamma_mu on all axes; separable CMA-ES; 80 generations; the
+command filter at 60 rad/s).
 :func:`load_tune_config` raises :class:`jaxquad.ConfigError` with one line naming the field
 (``config field 'train.seeds': ...``); the CLI turns it into exit status 2. Reference:
 docs/tuning.md.
@@ -35,6 +36,7 @@ from jaxquad.plant.scenario import paper_scenario
 __all__ = [
     "DEFAULT_VARIABLES",
     "GAIN_FIELDS",
+    "PROBLEM_DESIGN",
     "STRESS_SCALED",
     "TuneConfig",
     "load_tune_config",
@@ -51,6 +53,10 @@ Pos = Annotated[float, Field(gt=0)]
 Pair = Annotated[list[float], Field(min_length=2, max_length=2)]
 Frac = Annotated[float, Field(gt=0, lt=1)]
 
+#: the tuning problem's design where base_config and [design] say nothing: the command
+#: filter of Eq. 10's phi_d, theta_d at 60 rad/s, not simulate's 40 (docs/tuning.md, "The
+#: command filter at 60 rad/s, and the screen walks back")
+PROBLEM_DESIGN = {"filter_omega": 60.0}
 #: tunable gain fields per controller (every field of its gains NamedTuple)
 GAIN_FIELDS = {name: gains._fields for name, gains in registry.GAINS.items()}
 #: the default decision variables: the sliding slopes and the learning rates, all axes
@@ -109,13 +115,20 @@ class Validation(_M):
     # on screen_seeds more seeds at x scale, the seed-mean limit on the first screen_nominal
     # of them (at most all) flown nominal. The first set that meets them is the result.
     # 0: off (docs/tuning.md, "The screen checks every constraint again")
-    screen_seeds: NonNeg = 64
+    screen_seeds: NonNeg = 512
     screen_nominal: NonNeg = 64
     # the seed-mean re-check passes when the one-sided upper bound of this confidence on
     # the ratio is within the limit (0.5: the ratio itself, no margin; docs/tuning.md,
     # "The screen checks every constraint again")
     screen_confidence: Annotated[float, Field(ge=0.5, lt=1)] = 0.5
     screen_candidates: PosInt = 24  # at most this many are screened (in chunks of 4)
+    # each candidate is screened walked back toward the base gains, theta0 + t (theta -
+    # theta0), at these t in this order; the first (set, t) that passes is the result
+    # ([1.0]: the sets themselves; docs/tuning.md, "The command filter at 60 rad/s, and the
+    # screen walks back")
+    screen_walk: Annotated[list[Annotated[float, Field(gt=0, le=1)]], Field(min_length=1)] = [
+        1.0, 0.9, 0.8, 0.7,
+    ]  # fmt: skip
 
 
 class Heldout(_M):
@@ -170,6 +183,10 @@ class TuneConfig(_M):
     dtype: Literal["float32", "float64"] = "float32"
     seed: NonNeg = 0  # rng of the strategy
     base_config: str | None = None  # simulate config (plant, design, the base gains)
+    # the design the gains are tuned for: [design] fields of a simulate config, over
+    # base_config's, over PROBLEM_DESIGN (the command filter at 60 rad/s); gains.toml
+    # records them (docs/tuning.md, "The command filter at 60 rad/s, and the screen walks back")
+    design: dict[str, float | list[float]] | None = None
     variables: dict[str, Literal["all"] | list[str]] | None = None  # None: DEFAULT_VARIABLES
     box: Pair = [0.01, 100.0]  # search box: multipliers of the base per entry
     bounds: dict[str, Pair] = {}  # absolute box per field (intersected with box)
@@ -327,6 +344,7 @@ def mission_config(cfg: TuneConfig, reference: dict | None, field: str = "refere
     step (:func:`jaxquad.config.sections.with_reference`)."""
     data = {} if cfg.base_config is None else read_toml(cfg.base_config)
     data["sim"] = {**data.get("sim", {}), "dtype": cfg.dtype, "dt": cfg.train.dt}
+    data["design"] = {**PROBLEM_DESIGN, **data.get("design", {}), **(cfg.design or {})}
     root = None if cfg.base_config is None else Path(cfg.base_config).parent
     return with_reference(data, reference, field, root)
 
@@ -345,6 +363,8 @@ def load_tune_config(path: str | Path | None, overrides: dict | None = None) -> 
             base = root / base
         load_config(base)  # validate now (ConfigError names its field)
         cfg.base_config = str(base)
+    base_design = {} if cfg.base_config is None else read_toml(cfg.base_config).get("design", {})
+    cfg.design = {**PROBLEM_DESIGN, **base_design, **(cfg.design or {})}  # (the resolved config)
     absolute_path(cfg.reference, root)
     mission_config(cfg, cfg.reference)
     for label, section in missions(cfg).items():

@@ -26,14 +26,22 @@ def _num(x: float) -> str:
     return repr(float(x))
 
 
-def gains_toml(controller: str, gains, header: str = "") -> str:
-    """A ``[ptcm]`` / ``[cmtc]`` fragment with every gain field (``jaxquad simulate --config``)."""
+def gains_toml(controller: str, gains, header: str = "", design: dict | None = None) -> str:
+    """A ``[ptcm]`` / ``[cmtc]`` fragment with every gain field (``jaxquad simulate --config``),
+    and a ``[design]`` table with ``design`` (the fields the gains were tuned with that
+    differ from the defaults; none: no table)."""
     lines = [f"# {line}" for line in header.splitlines()] + [f"[{controller}]"]
     for f in gains._fields:
         # shortest repr that round-trips in the gains' own dtype (float32: 0.0011, not 0.00109999)
         leaf = np.asarray(getattr(gains, f))
         vals = ", ".join(np.format_float_positional(v, unique=True, trim="0") for v in leaf)
         lines.append(f"{f} = [{vals}]")
+    if design:
+        lines.append("[design]")
+        for k, v in design.items():
+            lines.append(
+                f"{k} = " + (f"[{', '.join(map(_num, v))}]" if isinstance(v, list) else _num(v))
+            )
     return "\n".join(lines) + "\n"
 
 

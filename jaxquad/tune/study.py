@@ -56,6 +56,7 @@ __all__ = [
     "train_draws",
     "update_hard",
     "validation_draws",
+    "walked",
 ]
 
 CHECKPOINT = "checkpoint.pkl"
@@ -75,6 +76,7 @@ class StudyResult(NamedTuple):
     stopped: str  # "budget", "generations", "seed range"
     resumed_from: int | None  # the checkpoint's generation a resumed run started at
     chunk: int | None = None  # lanes per call of the validation horizon's program
+    walk: float = 1.0  # the pick is theta0 + walk (validated[picked] - theta0) (the screen)
 
 
 def train_draws(cfg, gen: int, hard=()):
@@ -147,21 +149,31 @@ def screen_draws(cfg):
     return np.r_[s[:n], s], scales, nominal, ~nominal
 
 
-def screen(cfg, problem, validated: list, order: list, chunk: int) -> int:
+def walked(theta0, theta, t: float) -> np.ndarray:
+    """``theta0 + t (theta - theta0)``: ``theta`` walked back toward the base log-gains
+    (``t = 1``: ``theta`` itself, bit for bit)."""
+    theta = np.asarray(theta, np.float64)
+    return theta if t == 1 else np.asarray(theta0, np.float64) + t * (theta - theta0)
+
+
+def screen(cfg, problem, validated: list, order: list, chunk: int) -> tuple[int, float]:
     """The screen of the pick: the feasible validated sets in ``order`` (best first, at most
-    ``validation.screen_candidates``; a set validated twice is screened once), four at a
-    time, on :func:`screen_draws`, seeds the pick was not chosen on. A set passes when it
-    meets every constraint of the problem there, as on validation: the seed-mean chattering
-    limit on the nominal draws (none: not checked), with a margin: the one-sided
-    ``validation.screen_confidence`` upper bound of the ratio
-    (:func:`~jaxquad.tune.objective.ratio_bound`) must be within it; the per-seed
-    ``max_seed_ratio`` on the stressed ones; no divergence. Returns the row of
-    ``validated`` that passes first (-1: none); every screened row gets a ``screen`` entry
-    (passed, diverged, seed-mean ratio, its bound and the worst stressed ratio per input,
-    the limits failed)."""
+    ``validation.screen_candidates``; a set validated twice is screened once), each walked
+    back toward the base gains, ``theta0 + t (theta - theta0)`` for ``t`` in
+    ``validation.screen_walk`` in that order, four (set, t) a call, on :func:`screen_draws`,
+    seeds the pick was not chosen on. A walked set passes when it meets every constraint
+    of the problem there, as on validation: the seed-mean chattering limit on the nominal
+    draws (none: not checked), with a margin: the one-sided ``validation.screen_confidence``
+    upper bound of the ratio (:func:`~jaxquad.tune.objective.ratio_bound`) must be within
+    it; the per-seed ``max_seed_ratio`` on the stressed ones; no divergence. Returns the row
+    of ``validated`` and the ``t`` of the first pair that passes (-1, 1.0: none); every
+    screened row gets a ``screen`` entry (passed, its ``t``, diverged, seed-mean ratio, its
+    bound and the worst stressed ratio per input, the limits failed): the passing pair's,
+    else the first ``t``'s, with every ``t``'s entry under ``screen_walk``."""
     seeds, scales, nominal, stressed = screen_draws(cfg)
     z = NormalDist().inv_cdf(cfg.validation.screen_confidence)
     limit = 1 + cfg.objective.tolerance
+    theta0 = np.asarray(problem.theta0, np.float64)
     seen, todo = set(), []
     for i in order:
         key = validated[i]["theta"].tobytes()
@@ -169,29 +181,34 @@ def screen(cfg, problem, validated: list, order: list, chunk: int) -> int:
             seen.add(key)
             todo.append(i)
     todo = todo[: cfg.validation.screen_candidates]
-    for c in range(0, len(todo), 4):
-        rows = todo[c : c + 4]
-        thetas = [validated[i]["theta"] for i in rows]
+    pairs = [(i, t) for i in todo for t in cfg.validation.screen_walk]
+    for c in range(0, len(pairs), 4):
+        group = pairs[c : c + 4]
+        thetas = [walked(theta0, validated[i]["theta"], t) for i, t in group]
         thetas += [thetas[-1]] * (4 - len(thetas))  # one program: four sets a call
         m, b = problem.forward(np.stack(thetas), seeds, scales, "validation", chunk)
         a = assess(m, b, nominal, stressed, cfg.objective)
         bound = ratio_bound(m, b, nominal, z)
-        for k, i in enumerate(rows):
+        for k, (i, t) in enumerate(group):
             fails = [failures(cfg, a, k)] if not a.feasible[k] else []
             for j in cfg.constrained_inputs if nominal.sum() > 1 else ():
                 if a.ratio[k, j] <= limit and not bound[k, j] <= limit:  # the margin's own
                     fails.append(f"u{j + 1} seed-mean bound {bound[k, j]:.4f} > {limit:.4g}")
-            validated[i]["screen"] = {
+            entry = {
                 "passed": not fails,
+                "t": float(t),
                 "diverged": int(a.diverged[k]),
                 "ratio": [float(r) for r in a.ratio[k]],
                 "bound": [float(r) for r in bound[k]],
                 "worst": [float(w) for w in a.worst[k]],
                 "fails": "; ".join(fails),
             }
+            walk = validated[i].setdefault("screen_walk", [])
+            walk.append(entry)
+            validated[i]["screen"] = entry if not fails else walk[0]
             if not fails:
-                return i
-    return -1
+                return i, float(t)
+    return -1, 1.0
 
 
 def _seed_cap(cfg) -> int:
@@ -413,14 +430,14 @@ def run_study(
     ok = sorted(
         (i for i, v in enumerate(validated) if v["feasible"]), key=lambda i: (validated[i]["f"], i)
     )
-    picked = ok[0] if ok else -1
+    picked, walk = (ok[0] if ok else -1), 1.0
     if ok and cfg.validation.screen_seeds:
         t1 = time.perf_counter()
-        picked = screen(cfg, problem, validated, ok, val_chunk)
+        picked, walk = screen(cfg, problem, validated, ok, val_chunk)
         timings["screen"] = time.perf_counter() - t1
-    theta = validated[picked]["theta"] if picked >= 0 else theta0
+    theta = walked(theta0, validated[picked]["theta"], walk) if picked >= 0 else theta0
     timings["total"] = spent()
     timings = dict(timings)
     return StudyResult(
-        theta, picked, gen, history, validated, timings, stopped, resumed_from, val_chunk
+        theta, picked, gen, history, validated, timings, stopped, resumed_from, val_chunk, walk
     )
