@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -688,3 +689,33 @@ def test_missions_fly_the_same_seeds_on_each_reference(ptcm8, tmp_path):
     assert "Mission lem" in html and (out / "mission_lem.png").stat().st_size > 0
     run = json.loads((out / "report.json").read_text())["run"]
     assert run["chunks_run"] == 3 and run["chunks_skipped"] == 0
+
+
+def test_a_gains_file_flies_with_its_design(ptcm8, tmp_path):
+    """A tuner gains.toml records the design its gains were tuned with (``[design]``):
+    the set ``d60`` (Table 2's gains, the command filter at 60 rad/s) beside ``table2``
+    flies each set with its own design (per-lane designs in one program), so its lanes
+    equal a single-set report whose base is that file (the design shared), and the table2
+    lanes the plain report's; the filter changes the numbers."""
+    cfg = tmp_path / "ptcm8.toml"
+    cfg.write_text(PTCM8)
+    gains = tmp_path / "d60.toml"
+    gains.write_text(gains_toml("ptcm", jq.ptcm_gains(), "", {"filter_omega": 60.0}))
+    _ok(_report("--config", cfg, "--gains", "table2", "--gains", gains, "--out", tmp_path / "s"))
+    _ok(_report("--config", cfg, "--gains", gains, "--out", tmp_path / "one"))
+    zs = np.load(tmp_path / "s" / "chunks" / "chunk_00000.npz")
+    z1 = np.load(tmp_path / "one" / "chunks" / "chunk_00000.npz")
+    z0 = np.load(ptcm8 / "chunks" / "chunk_00000.npz")
+    assert list(zs["sets"]) == ["table2", "d60"]
+    # float32; the per-lane and the shared design are two programs (measured: 3.3e-5 of a
+    # chattering index, the sum of |du| over the run; 7.5e-7 of the largest tracking error)
+    for k, rtol, atol in (("m_rmse", 2e-5, 0), ("m_chattering", 1e-4, 0), ("e", 0, 2e-6)):
+        atol *= np.abs(z0[k]).max()
+        np.testing.assert_allclose(zs[k][1], z1[k], rtol=rtol, atol=atol + 1e-12, err_msg=k)
+        np.testing.assert_allclose(zs[k][0], z0[k], rtol=rtol, atol=atol + 1e-12, err_msg=k)
+        assert np.abs(z1[k] - z0[k]).max() > 1e-3 * np.abs(z0[k]).max(), k
+    resolved = tomllib.loads((tmp_path / "s" / "config.toml").read_text())
+    assert "design" not in resolved["sets"][0]
+    assert resolved["sets"][1]["design"]["filter_omega"] == 60.0
+    one = tomllib.loads((tmp_path / "one" / "config.toml").read_text())
+    assert one["base"]["design"]["filter_omega"] == 60.0

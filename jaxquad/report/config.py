@@ -49,6 +49,7 @@ from jaxquad.report.sets import (
     LABEL,
     GainSet,
     base_dump,
+    check_gains_file,
     gain_sets_from_flags,
     is_comparison,
     resolve_sets,
@@ -198,12 +199,10 @@ def load_report_config(
         data["sets"] = gain_sets_from_flags(specs, ctrls[0])
     elif specs:
         frag = read_toml(specs[0], "--gains file")
-        extra = set(frag) - set(registry.CONTROLLERS)
-        if extra or not frag:
-            raise ConfigError(
-                f"--gains '{specs[0]}': a tuner gains.toml has only [ptcm] / [cmtc] tables"
-                + (f", got {sorted(extra)}" if extra else ", got none")
-            )
+        check_gains_file(frag, f"--gains '{specs[0]}'")
+        if not set(frag) & set(registry.CONTROLLERS):
+            raise ConfigError(f"--gains '{specs[0]}': a tuner gains.toml has a [ptcm] or "
+                              "[cmtc] table, got none")  # fmt: skip
         try:
             parse_config(frag)
         except ConfigError as err:

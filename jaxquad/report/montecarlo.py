@@ -77,11 +77,15 @@ def plan(cfg) -> Plan:
 
 
 def gain_sets(cfg, base_cfg):
-    """The sets' gains stacked, leaves (G, ...) (None without ``[[sets]]``)."""
+    """The sets' ``(gains, designs)`` stacked, leaves (G, ...); ``designs`` None when every
+    set flies the base's design (None without ``[[sets]]``)."""
     if not cfg.sets:
         return None
-    gains = [make(e.controller, config=e.config)[1].gains for e in entries(cfg, base_cfg)]
-    return jax.tree.map(lambda *a: np.stack(a), *gains)
+    ents = entries(cfg, base_cfg)
+    params = [make(e.controller, config=e.config)[1] for e in ents]
+    stack = lambda trees: jax.tree.map(lambda *a: np.stack(a), *trees)  # noqa: E731
+    same = all(e.config.design == base_cfg.design for e in ents)
+    return stack([p.gains for p in params]), None if same else stack([p.design for p in params])
 
 
 def _program(controller, family, sim, fields: tuple[str, ...]):
@@ -92,19 +96,20 @@ def _program(controller, family, sim, fields: tuple[str, ...]):
 def _batch(controller, family, sim, fields: tuple[str, ...]):
     """Metrics and the trajectory ``fields`` of a batch of seeds: one rollout in the lanes
     layout. ``fn(seeds, params, base)``: every lane the base gains; ``fn(seeds, params,
-    base, sets)`` with ``sets`` gains of leaves (G, ...) and L = G n seeds: lane ``j``
-    runs set ``j // n`` (set-major)."""
+    base, sets)`` with ``sets`` (gains, designs or None) of leaves (G, ...)
+    (:func:`gain_sets`) and L = G n seeds: lane ``j`` runs set ``j // n`` (set-major)."""
 
     def fn(seeds, params, base, sets=None):
-        n = seeds.shape[0]
+        n, designs = seeds.shape[0], None
         if sets is None:
             gains = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *a.shape)), params.gains)
         else:
-            per = n // jax.tree.leaves(sets)[0].shape[0]
-            gains = jax.tree.map(lambda a: jnp.repeat(a, per, axis=0), sets)
+            per = n // jax.tree.leaves(sets[0])[0].shape[0]
+            gains, designs = jax.tree.map(lambda a: jnp.repeat(a, per, axis=0), sets)
         m, traj = evaluate_pairs(
-            controller, params, base, seeds, gains, family=family, cfg=sim, trajectory=True
-        )
+            controller, params, base, seeds, gains, designs, family=family, cfg=sim,
+            trajectory=True,
+        )  # fmt: skip
         return m, {f: traj[f] for f in fields}
 
     return fn

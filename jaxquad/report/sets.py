@@ -26,7 +26,7 @@ from jaxquad.control import registry
 
 __all__ = [
     "LABEL", "Entry", "GainSet", "entries", "gain_sets_from_flags", "is_comparison",
-    "resolve_sets", "base_dump",
+    "resolve_sets", "base_dump", "check_gains_file",
 ]  # fmt: skip
 
 #: a gain set's label: it names files (``worst_<label>.png``, ``seeds_<label>.csv``)
@@ -36,14 +36,17 @@ _LABEL_RULE = "letters, digits, '_', '.', '-', up to 40, starting with a letter 
 
 class GainSet(Strict):
     """``[[sets]]``: one gain set of the report's controller. ``gains``: a tuner
-    ``gains.toml`` (relative to the config file) with the controller's table; ``ptcm`` /
-    ``cmtc``: inline gains, merged over the file's; neither: the base gains. The resolved
-    config holds every set's full gains inline (no file)."""
+    ``gains.toml`` (relative to the config file) with the controller's table (and the
+    ``[design]`` the gains were tuned with, if any); ``ptcm`` / ``cmtc``: inline gains,
+    merged over the file's; neither: the base gains; ``design``: ``[design]`` fields over
+    the file's and the base's. The resolved config holds every set's full gains inline (no
+    file), and its full design where it is not the base's."""
 
     label: Annotated[str, Field(pattern=LABEL)]
     gains: str | None = None
     ptcm: dict | None = None
     cmtc: dict | None = None
+    design: dict | None = None
 
 
 def base_dump(base_cfg: Config) -> dict:
@@ -53,8 +56,8 @@ def base_dump(base_cfg: Config) -> dict:
     return base
 
 
-def _set_config(base_cfg: Config, name: str, gains: dict) -> Config:
-    cfg = parse_config(merge(base_dump(base_cfg), {name: gains}))
+def _set_config(base_cfg: Config, name: str, gains: dict, design: dict | None = None) -> Config:
+    cfg = parse_config(merge(base_dump(base_cfg), {name: gains, "design": design or {}}))
     cfg.sim.dtype = base_cfg.sim.dtype
     return cfg
 
@@ -75,25 +78,35 @@ def resolve_sets(cfg, base_cfg: Config, root: Path | None) -> None:
         other = next((c for c in registry.CONTROLLERS if c != name and getattr(s, c)), None)
         if other:
             _fail(f"sets[{i}].{other}", f"the sets compare {name}: no [{other}] gains here")
-        gains = {}
+        gains, design = {}, {}
         if s.gains is not None:
             path = Path(s.gains) if root is None or Path(s.gains).is_absolute() else root / s.gains
-            gains = _gains_table(read_toml(path, f"sets[{i}].gains file"), name, f"sets[{i}].gains")
+            frag = read_toml(path, f"sets[{i}].gains file")
+            gains = _gains_table(frag, name, f"sets[{i}].gains")
+            design = frag.get("design", {})
         gains = merge(gains, getattr(s, name) or {})
+        design = merge(design, s.design or {})
         try:
-            full = _set_config(base_cfg, name, gains)
+            full = _set_config(base_cfg, name, gains, design)
         except ConfigError as err:
             raise ConfigError(f"config field 'sets[{i}]' ('{s.label}'): {err}") from None
         s.gains = None
         setattr(s, name, getattr(full, name).model_dump(exclude_none=True))
+        own = full.design.model_dump()
+        s.design = None if own == base_cfg.design.model_dump() else own
+
+
+def check_gains_file(frag: dict, what: str) -> None:
+    """A tuner gains.toml has [ptcm] / [cmtc] tables and at most a [design] table."""
+    extra = set(frag) - {*registry.CONTROLLERS, "design"}
+    if extra:
+        raise ConfigError(f"{what}: a tuner gains.toml has only [ptcm] / [cmtc] tables and "
+                          f"[design], got {sorted(extra)}")  # fmt: skip
 
 
 def _gains_table(frag: dict, name: str, what: str) -> dict:
-    """The ``[name]`` table of a tuner gains.toml ``frag`` (only [ptcm] / [cmtc] tables)."""
-    extra = set(frag) - set(registry.CONTROLLERS)
-    if extra:
-        raise ConfigError(f"{what}: a tuner gains.toml has only [ptcm] / [cmtc] tables, "
-                          f"got {sorted(extra)}")  # fmt: skip
+    """The ``[name]`` table of a tuner gains.toml ``frag`` (:func:`check_gains_file`)."""
+    check_gains_file(frag, what)
     if name not in frag:
         got = f"only [{'], ['.join(sorted(frag))}]" if frag else "no table"
         raise ConfigError(f"{what}: no [{name}] table ({got}): not a gains file of {name}")
@@ -115,7 +128,10 @@ def entries(cfg, base_cfg: Config) -> list[Entry]:
     if not cfg.sets:
         return [Entry(c, c, base_cfg) for c in cfg.controllers]
     name = cfg.controllers[0]
-    return [Entry(s.label, name, _set_config(base_cfg, name, getattr(s, name))) for s in cfg.sets]
+    return [
+        Entry(s.label, name, _set_config(base_cfg, name, getattr(s, name), s.design))
+        for s in cfg.sets
+    ]
 
 
 def _flag_label(spec: str) -> tuple[str, str | None]:
@@ -159,11 +175,12 @@ def gain_sets_from_flags(specs: list[str], name: str) -> list[dict]:
             continue
         frag = read_toml(path, f"--gains '{label}' file")
         table = _gains_table(frag, name, f"--gains '{spec}'")
+        design = frag.get("design")
         try:
-            parse_config({name: table})
+            parse_config({name: table, "design": design or {}})
         except ConfigError as err:
             raise ConfigError(f"--gains '{spec}': {err}") from None
-        sets.append({"label": label, name: table})
+        sets.append({"label": label, name: table, **({"design": design} if design else {})})
     return sets
 
 
