@@ -112,6 +112,9 @@ def run(args) -> int:
             f"{1e3 * v['rms']:.3f} mm, chattering {'/'.join(cfg.objective.constrained)} "
             f"{ratios} x base (limit {lim:g})"
         )
+        if r.walk != 1:
+            print(f"  walked back to t = {r.walk:g} of the way from the base gains: the "
+                  "first that passed the screen")  # fmt: skip
     if r.picked < 0:
         print("warning: no set was feasible on validation: the result is the base gains")
         if r.validated:
