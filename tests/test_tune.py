@@ -1132,3 +1132,25 @@ def test_gains_toml_records_the_design_the_gains_were_tuned_with(tmp_path):
     assert back.design.filter_zeta == parse_config({}).design.filter_zeta
     assert back.ptcm.lam == [7.25] * 6
     assert "[design]" not in gains_toml("ptcm", g, "tuned", design_changes(parse_config({})))
+
+
+def test_the_problem_flies_the_design_it_records(tmp_path):
+    """The default problem flies the command filter at PROBLEM_DESIGN's 60 rad/s; a base
+    config's [design] overrides it, and the tune config's [design] both (what gains.toml
+    then records: :func:`test_gains_toml_records_the_design_the_gains_were_tuned_with`)."""
+    from jaxquad.tune.problem import make_problem
+
+    def omega(cfg):
+        return float(make_problem(cfg).params.design.filter_omega)
+
+    assert omega(load_tune_config(None)) == PROBLEM_DESIGN["filter_omega"] == 60.0
+    base = tmp_path / "base.toml"
+    base.write_text("[design]\nfilter_omega = 50.0\nfilter_zeta = 0.9\n")
+    tune = tmp_path / "tune.toml"
+    tune.write_text(f'base_config = "{base.name}"\n')
+    cfg = load_tune_config(tune)
+    assert omega(cfg) == 50.0 and cfg.design == {"filter_omega": 50.0, "filter_zeta": 0.9}
+    tune.write_text(f'base_config = "{base.name}"\n[design]\nfilter_omega = 45.0\n')
+    p = make_problem(load_tune_config(tune))
+    assert float(p.params.design.filter_omega) == 45.0
+    assert float(p.params.design.filter_zeta) == pytest.approx(0.9)

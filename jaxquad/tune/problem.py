@@ -252,7 +252,7 @@ def make_problem(cfg: TuneConfig) -> Problem:
     ``jax_enable_x64`` switched on by the caller (the CLI does)."""
     if cfg.dtype == "float64" and not jax.config.jax_enable_x64:
         raise ValueError("dtype = 'float64' needs jax_enable_x64 (jaxquad.enable_x64_if_needed)")
-    base = cfg.base_config if cfg.reference is None else mission_config(cfg, cfg.reference)
+    base = mission_config(cfg, cfg.reference)  # base_config, the design, the mission
     ctrl, params, scenario = make(cfg.controller, config=base, dtype=cfg.dtype)
     dtype = jnp.float64 if cfg.dtype == "float64" else jnp.float32
     space = gain_space(cfg, params.gains)
