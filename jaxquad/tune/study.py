@@ -15,8 +15,9 @@ validation, so the sets wait and are validated in blocks that fill the workers' 
 (``tests/test_batch.py``), so a block gives each set the numbers it would get alone, at
 about a third of the cost of one call per generation (docs/tuning.md). The feasible
 validated sets, best first, go through the screen (:func:`screen`: every constraint
-again, on more validation seeds the pick was not chosen on); the first that passes is the
-result (the base gains if none does): every choice is made on training or validation
+again, on more validation seeds the pick was not chosen on, each set also walked back
+toward the base gains); the first (set, walk) that passes is the result (the base gains if
+none does): every choice is made on training or validation
 draws. The test seeds (``heldout``) are only evaluated after the pick
 (:mod:`jaxquad.tune.heldout`).
 
