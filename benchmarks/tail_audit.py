@@ -11,8 +11,9 @@ draws on a constrained input.
 
 ``DIR``: ``jaxquad tune`` output folders of one problem (the first one's ``config.toml`` is
 used for all). The default seeds are validation-split seeds in no split of the tuner: an
-audit, never the test seeds. ``--walk t,...`` also flies each pick walked back toward Table
-2, ``theta0 + t (theta - theta0)`` in log-gains. The tuner's XLA options and compilation
+audit, never the test seeds. The pick is flown as the tuner returned it (walked back by its
+screen, ``study.json`` ``picked_walk``); ``--walk t,...`` also flies it walked back toward
+Table 2, ``theta0 + t (theta - theta0)`` in log-gains. The tuner's XLA options and compilation
 cache, so the numbers are the CLI's.
 """
 
@@ -28,12 +29,15 @@ from pathlib import Path
 import numpy as np
 
 
-def _pick(run: Path) -> dict:
+def _pick(run: Path) -> tuple[dict, float]:
+    """The picked validated set and how far the screen walked it back (``picked_walk``)."""
     rows = list(csv.DictReader((run / "validation.csv").open()))
     k = [i for i, r in enumerate(rows) if r["picked"] in ("1", "True", "true")]
     if not k:
         raise SystemExit(f"{run}: no picked set in validation.csv (the base gains were kept)")
-    return pickle.loads((run / "checkpoint.pkl").read_bytes())["validated"][k[0]]
+    study = json.loads((run / "study.json").read_text())
+    walk = study.get("picked_walk") or 1.0
+    return pickle.loads((run / "checkpoint.pkl").read_bytes())["validated"][k[0]], walk
 
 
 def main() -> None:
@@ -59,10 +63,10 @@ def main() -> None:
     walk = [float(t) for t in a.walk.split(",")]
     picks = [_pick(r) for r in a.runs]
     labels, thetas = [], []
-    for r, v in zip(a.runs, picks, strict=True):
-        for t in walk:
+    for r, (v, w) in zip(a.runs, picks, strict=True):
+        for t in walk:  # relative to the pick as the tuner returned it (walked back by w)
             labels.append((str(r), t, v["generation"], 1e3 * v["rms"]))
-            thetas.append(pb.theta0 + t * (np.asarray(v["theta"]) - pb.theta0))
+            thetas.append(pb.theta0 + t * w * (np.asarray(v["theta"]) - pb.theta0))
     seeds = (a.start + np.arange(a.seeds)).astype(np.int32)
     t0 = time.perf_counter()
     m, b = pb.forward(np.stack(thetas), seeds, np.full(a.seeds, a.scale), "validation", 104)
