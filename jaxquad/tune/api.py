@@ -155,7 +155,7 @@ def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals, by_missio
         limit = {u: tol for u in cfg.objective.constrained}
         outputs.progress_figure(
             out / "progress.png", res.history, res.validated, space, problem.theta0, limit,
-            res.picked,
+            res.picked, res.walk,
         )  # fmt: skip
     if summary is not None:
         outputs.write_json(out / "heldout.json", summary)

@@ -78,8 +78,9 @@ def write_table(path: Path, columns, rows, table: str, flags=()) -> None:
 
 
 def progress_figure(
-    path: Path, history: list, validated: list, space, base, limit, picked: int = -1
-) -> None:
+    path: Path, history: list, validated: list, space, base, limit, picked: int = -1,
+    walk: float = 1.0,
+) -> None:  # fmt: skip
     """What a run did and what bound it: the training risk per generation and every
     validated set's (filled: feasible, open: a limit failed, x: failed the screen,
     star: the pick); each constrained input's
@@ -107,7 +108,8 @@ def progress_figure(
         if scr.any():
             ax1.plot(vg[scr], vf[scr], "x", color="k", ms=8, label="failed the screen")
         if picked >= 0:
-            ax1.plot(vg[picked], vf[picked], "*", color="gold", mec="k", ms=14, label="the pick")
+            label = "the pick" if walk == 1 else f"the pick (walked back to t = {walk:g})"
+            ax1.plot(vg[picked], vf[picked], "*", color="gold", mec="k", ms=14, label=label)
         for j, (u, lim) in enumerate(limit.items()):
             r = np.array([v[f"ratio_{u}"] for v in validated])
             ax2.plot(vg, r, "o-", ms=3, lw=0.6, color=f"C{j}", label=f"{u} seed-mean ratio")
