@@ -84,7 +84,7 @@ def gain_sets(cfg, base_cfg):
     ents = entries(cfg, base_cfg)
     params = [make(e.controller, config=e.config)[1] for e in ents]
     stack = lambda trees: jax.tree.map(lambda *a: np.stack(a), *trees)  # noqa: E731
-    same = all(e.config.design == base_cfg.design for e in ents)
+    same = all(s.design is None for s in cfg.sets)  # (resolve_sets: None is the base's)
     return stack([p.gains for p in params]), None if same else stack([p.design for p in params])
 
 

@@ -124,7 +124,7 @@ def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals, by_missio
         scr = [-1, -1, *[float("nan")] * 6, "", float("nan")]
         if sc is not None:
             scr = [int(sc["passed"]), sc["diverged"], *sc["ratio"][1:], *sc["worst"][1:]]
-            scr += [sc["fails"], sc.get("t", 1.0)]
+            scr += [sc["fails"], sc["t"]]
         vrows.append(row + [i == res.picked, v["fails"], *scr, *np.exp(v["theta"])])
     outputs.write_table(
         out / "validation.csv",

@@ -338,13 +338,19 @@ def missions(cfg: TuneConfig) -> dict[str, dict]:
     return dict(cfg.heldout.missions or {})
 
 
+def problem_design(cfg: TuneConfig, base: dict) -> dict:
+    """The ``[design]`` the gains are tuned for: the tune config's ``design`` over the base
+    config mapping ``base``'s, over :data:`PROBLEM_DESIGN`."""
+    return {**PROBLEM_DESIGN, **base.get("design", {}), **(cfg.design or {})}
+
+
 def mission_config(cfg: TuneConfig, reference: dict | None, field: str = "reference") -> Config:
     """The simulate :class:`~jaxquad.config.Config` of ``base_config`` with its
     ``[reference]`` replaced by ``reference`` (``None``: kept) and the tuner's dtype and
     step (:func:`jaxquad.config.sections.with_reference`)."""
     data = {} if cfg.base_config is None else read_toml(cfg.base_config)
     data["sim"] = {**data.get("sim", {}), "dtype": cfg.dtype, "dt": cfg.train.dt}
-    data["design"] = {**PROBLEM_DESIGN, **data.get("design", {}), **(cfg.design or {})}
+    data["design"] = problem_design(cfg, data)
     root = None if cfg.base_config is None else Path(cfg.base_config).parent
     return with_reference(data, reference, field, root)
 
@@ -363,8 +369,8 @@ def load_tune_config(path: str | Path | None, overrides: dict | None = None) -> 
             base = root / base
         load_config(base)  # validate now (ConfigError names its field)
         cfg.base_config = str(base)
-    base_design = {} if cfg.base_config is None else read_toml(cfg.base_config).get("design", {})
-    cfg.design = {**PROBLEM_DESIGN, **base_design, **(cfg.design or {})}  # (the resolved config)
+    base = {} if cfg.base_config is None else read_toml(cfg.base_config)
+    cfg.design = problem_design(cfg, base)  # (the resolved config shows it)
     absolute_path(cfg.reference, root)
     mission_config(cfg, cfg.reference)
     for label, section in missions(cfg).items():

@@ -10,6 +10,7 @@ import numpy as np
 
 from jaxquad.control.params import AXES
 from jaxquad.jobs.files import atomic_savefig, atomic_write, write_json
+from jaxquad.jobs.record import to_toml
 
 __all__ = [
     "atomic_write",
@@ -36,13 +37,7 @@ def gains_toml(controller: str, gains, header: str = "", design: dict | None = N
         leaf = np.asarray(getattr(gains, f))
         vals = ", ".join(np.format_float_positional(v, unique=True, trim="0") for v in leaf)
         lines.append(f"{f} = [{vals}]")
-    if design:
-        lines.append("[design]")
-        for k, v in design.items():
-            lines.append(
-                f"{k} = " + (f"[{', '.join(map(_num, v))}]" if isinstance(v, list) else _num(v))
-            )
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + (to_toml({"design": design}) if design else "")
 
 
 def write_csv(path: Path, columns, rows) -> None:
