@@ -719,3 +719,15 @@ def test_a_gains_file_flies_with_its_design(ptcm8, tmp_path):
     assert resolved["sets"][1]["design"]["filter_omega"] == 60.0
     one = tomllib.loads((tmp_path / "one" / "config.toml").read_text())
     assert one["base"]["design"]["filter_omega"] == 60.0
+    # the report says so: report.json's per-set design, and one line on the page
+    rep = json.loads((tmp_path / "s" / "report.json").read_text())
+    assert rep["design"]["table2"]["filter_omega"] == jq.Config().design.filter_omega == 40.0
+    assert rep["design"]["d60"]["filter_omega"] == 60.0
+    assert {
+        k for k in rep["design"]["d60"] if rep["design"]["d60"][k] != rep["design"]["table2"][k]
+    } == {"filter_omega"}
+    page = (tmp_path / "s" / "report.html").read_text()
+    assert "The sets fly different designs" in page
+    assert "<code>filter_omega</code> table2 40, d60 60" in page
+    single = (tmp_path / "one" / "report.html").read_text()
+    assert "The sets fly different designs" not in single

@@ -33,7 +33,9 @@ from jaxquad.tune import load_tune_config, objective, parse_tune_config, strateg
 from jaxquad.tune.config import PROBLEM_DESIGN
 from jaxquad.tune.heldout import SEED_COLUMNS
 from jaxquad.tune.study import (
+    pick_rounds,
     run_study,
+    screen,
     screen_draws,
     train_draws,
     update_hard,
@@ -813,6 +815,81 @@ def test_the_screen_walks_the_candidates_back_toward_the_base_gains():
     near = [i for i in order if np.linalg.norm(val[i]["theta"]) <= _ReachProblem.R]
     assert bare.picked == near[0] and bare.walk == 1.0  # the best set within R itself
     assert np.array_equal(bare.theta, val[near[0]]["theta"])
+
+
+class _ChunkedProblem(_ReachProblem):
+    """:class:`_ReachProblem` that counts the rounds of its calls as
+    :meth:`Problem.forward` runs them: the lanes (sets + the base) x draws, in calls of
+    ``chunk`` lanes, ``workers`` calls side by side; each round sleeps ``round_s``."""
+
+    workers, round_s = 2, 0.0
+
+    def __init__(self, chunk):
+        super().__init__()
+        self.per, self.rounds = chunk, []
+
+    def forward(self, thetas, seeds, scales, section="train", chunk=None):
+        lanes = (len(thetas) + 1) * len(seeds)
+        calls = [min(self.per, lanes - k) for k in range(0, lanes, self.per)]
+        n = len(calls[:: self.workers])  # rounds, counted call by call
+        self.rounds.append(n)
+        time.sleep(n * self.round_s)
+        return super().forward(thetas, seeds, scales, section, chunk)
+
+
+def test_the_budget_reserve_counts_the_rounds_the_pick_takes():
+    """What a wall-clock budget keeps time for after the last generation (validating the
+    waiting sets, a screen call, the test) in rounds of the validation program, against the
+    rounds the calls make when counted call by call."""
+    cfg = parse_tune_config({"heldout": {"seeds": 24}, "validation": {"screen_seeds": 40}})
+    for chunk, workers in ((104, 2), (104, 1), (16, 3)):
+        fake = _ChunkedProblem(chunk)
+        fake.workers = workers
+        vs, vsc, *_ = validation_draws(cfg)
+        fake.forward(np.zeros((5, 3)), vs, vsc)  # 5 waiting sets
+        sd, sc, *_ = screen_draws(cfg)
+        fake.forward(np.zeros((4, 3)), sd, sc)  # one screen call: four sets
+        h = cfg.heldout
+        n = h.seeds * (1 + len(h.scales))  # every seed at every scale
+        fake.forward(np.zeros((1, 3)), np.zeros(n, np.int32), np.ones(n))
+        assert pick_rounds(cfg, chunk, workers, sets=5) == tuple(fake.rounds), (chunk, workers)
+    assert pick_rounds(cfg, 104, 2)[0] == 0  # nothing waits
+
+
+def test_a_wall_clock_budget_cuts_the_screen_after_the_calls_it_kept_time_for():
+    """Every walked set fails (``R`` = 0: every set but the base diverges on the screen's
+    stressed draws); with the deadline passed, the screen makes the ``reserved`` calls the
+    budget kept time for and stops, cut, with the base gains; with no deadline it screens
+    every candidate; a pass ends it before the deadline matters."""
+    cfg = parse_tune_config({"validation": {"screen_candidates": 5, "screen_walk": [1.0, 0.5]}})
+    rng = np.random.default_rng(1)
+    val = [{"theta": rng.normal(size=3)} for _ in range(6)]
+    val = [{"theta": np.r_[-abs(v["theta"][0]), v["theta"][1:]]} for v in val]  # u2 <= base
+    fake = _ChunkedProblem(104)
+    fake.R = 0.0
+    past = time.perf_counter() - 1.0
+    assert screen(cfg, fake, [dict(v) for v in val], range(6), 104, past, 2) == (-1, 1.0, True)
+    assert len(fake.rounds) == 2  # 2 calls of two sets x two t
+    fake.rounds.clear()
+    got = [dict(v) for v in val]
+    assert screen(cfg, fake, got, range(6), 104) == (-1, 1.0, False)
+    assert len(fake.rounds) == 3  # 5 candidates x 2 t, four pairs a call
+    assert sum("screen" in v for v in got) == 5
+    fake.R = 10.0
+    fake.rounds.clear()
+    assert screen(cfg, fake, [dict(v) for v in val], range(6), 104, past, 0) == (-1, 1.0, True)
+    assert screen(cfg, fake, [dict(v) for v in val], range(6), 104, past, 1) == (0, 1.0, False)
+    # through run_study: a 1-s budget keeps >= 8 s for the outputs, so one generation (two
+    # validated sets), and the screen, past its deadline, makes the 2 calls kept for it
+    # (R = 0: none passes), 8 t a candidate: one candidate of two
+    fake = _ChunkedProblem(104)
+    fake.R = 0.0
+    walk = [1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3]
+    raw = {"budget": "1s", "cmaes": {"popsize": 6}, "validation": {"screen_walk": walk}}
+    res = run_study(parse_tune_config(raw), fake)
+    assert (res.generations, res.stopped, res.picked, res.screen_cut) == (1, "budget", -1, True)
+    assert sum(v["feasible"] for v in res.validated) == 2
+    assert sum("screen" in v for v in res.validated) == 1
 
 
 def test_walked_is_the_set_itself_at_t_1():

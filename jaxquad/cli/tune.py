@@ -115,7 +115,14 @@ def run(args) -> int:
         if r.walk != 1:
             print(f"  walked back to t = {r.walk:g} of the way from the base gains: the "
                   "first that passed the screen")  # fmt: skip
-    if r.picked < 0:
+    if r.picked < 0 and r.screen_cut:
+        print(f"warning: the budget ran out in the screen after {n_screen} sets, none of "
+              "which passed: the result is the base gains (a larger --budget screens "
+              "more)")  # fmt: skip
+    elif r.picked < 0 and n_screen:
+        print(f"warning: none of the {n_screen} screened sets passed the screen: the result "
+              "is the base gains")  # fmt: skip
+    elif r.picked < 0:
         print("warning: no set was feasible on validation: the result is the base gains")
         if r.validated:
             print(f"  last validated set fails: {r.validated[-1]['fails']}")

@@ -278,6 +278,60 @@ def _gains(report: dict) -> str:
     return "".join(out)
 
 
+def _design_diff(report: dict) -> dict[str, list]:
+    """The ``[design]`` fields whose value is not the same for every set: field -> values in
+    set order (empty: every set flies one design)."""
+    designs = report.get("design", {})
+    labels = [lab for lab in report["sets"] if lab in designs]
+    if len(labels) < 2:
+        return {}
+    first = designs[labels[0]]
+    return {
+        f: [designs[lab][f] for lab in labels]
+        for f in first
+        if any(designs[lab][f] != first[f] for lab in labels[1:])
+    }
+
+
+def _design_note(report: dict) -> str:
+    """One line under the intro when the sets fly different designs: a tuned set keeps the
+    ``[design]`` it was tuned with, so its column is not its gains alone."""
+    diff = _design_diff(report)
+    if not diff:
+        return ""
+    labels = [lab for lab in report["sets"] if lab in report["design"]]
+    parts = [
+        f"<code>{_e(f)}</code> "
+        + ", ".join(f"{_e(lab)} {_e(_val(v))}" for lab, v in zip(labels, vals, strict=True))
+        for f, vals in diff.items()
+    ]
+    return (
+        "<p><b>The sets fly different designs</b> (<code>[design]</code>; a tuned gains file "
+        f"brings the design it was tuned with): {'; '.join(parts)}.</p>"
+    )
+
+
+def _val(v) -> str:
+    return (
+        json.dumps(v) if isinstance(v, list | dict) else fmt(v) if isinstance(v, float) else str(v)
+    )
+
+
+def _designs(report: dict) -> str:
+    """Every set's ``[design]`` side by side: a row per field, the fields that differ first."""
+    designs = report.get("design", {})
+    labels = [lab for lab in report["sets"] if lab in designs]
+    if not labels:
+        return ""
+    diff = _design_diff(report)
+    fields = [*diff, *(f for f in designs[labels[0]] if f not in diff)]
+    rows = [[_e(f) + (" (differs)" if f in diff else ""),
+             *[_e(_val(designs[lab][f])) for lab in labels]] for f in fields]  # fmt: skip
+    return "<p><b>Design</b> (<code>[design]</code>)</p>" + _table(
+        ["field", *map(_e, labels)], rows
+    )
+
+
 def _kv(d: dict) -> str:
     rows = [
         [
@@ -329,6 +383,7 @@ def render(report: dict, images: dict[str, tuple[bytes, str]]) -> str:
         f"({_e(sw['device'])}). Windows: {', '.join(_e(w) for w in sc['windows'])} s. "
         f"{_e(sc['windows_note'])}</p>"
     )
+    parts.append(_design_note(report))
     parts.append("<h2>Summary</h2>" + _headline(report))
     if "ecdf_position" in images:
         parts.append(_figure("ecdf_position", *images["ecdf_position"]))
@@ -362,7 +417,7 @@ def render(report: dict, images: dict[str, tuple[bytes, str]]) -> str:
     ]
     head = ["set", "seed", f"position RMS [{_e(sc['windows'][-1])}] (m)", "diverged", "t (s)"]
     parts.append(_details("Worst seeds", _table(head, rows)))
-    parts.append(_details("Gains", _gains(report)))
+    parts.append(_details("Gains and design", _gains(report) + _designs(report)))
     repro = (
         f"<p>Rerun with <code>{_e(report['reproduce']['command'])}</code>, the resolved "
         "configuration below (also <code>config.toml</code> next to this page): scenario, "

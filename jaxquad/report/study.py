@@ -194,7 +194,8 @@ def run(
         params = {e.label: make(e.controller, config=e.config)[1] for e in ents}
         env = environment()
         command = env.pop("command")
-        report = build.report_dict(cfg, base_cfg, results, params, env, text)
+        designs = {e.label: e.config.design.model_dump() for e in ents}
+        report = build.report_dict(cfg, base_cfg, results, params, env, text, designs)
         if missions:
             report["missions"] = build.missions_dict(cfg, missions)
             images.update(mission_figures(cfg, missions))

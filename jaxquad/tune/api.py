@@ -148,6 +148,8 @@ def write_outputs(cfg, out: Path, problem, res, tuned, summary, evals, by_missio
         "picked": None if res.picked < 0 else res.validated[res.picked]["generation"],
         "picked_source": None if res.picked < 0 else res.validated[res.picked]["source"],
         "picked_walk": None if res.picked < 0 else res.walk,
+        "screened": sum("screen" in v for v in res.validated),
+        "screen_cut": res.screen_cut,
     }
     outputs.write_json(out / "study.json", study)
     if res.history:

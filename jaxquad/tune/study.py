@@ -53,7 +53,10 @@ __all__ = [
     "CHECKPOINT",
     "StudyResult",
     "failures",
+    "pick_rounds",
+    "rounds",
     "run_study",
+    "screen",
     "train_draws",
     "update_hard",
     "validation_draws",
@@ -62,6 +65,9 @@ __all__ = [
 
 CHECKPOINT = "checkpoint.pkl"
 VAL_FIELDS = ("f", "rms", "diverged", "violation")
+#: screen calls a wall-clock budget keeps time for (the default problem's three streams
+#: needed 1, 1 and 5; a call is 5 sets x 576 draws x 80 s, ~95 s on the 2-core machine)
+SCREEN_CALLS = 2
 #: waiting sets are validated when the next ones would not fit in this many rounds of the
 #: workers' calls (the default problem: 24 sets, 12 generations, in 8 calls of 104 lanes)
 BLOCK_ROUNDS = 4
@@ -78,6 +84,7 @@ class StudyResult(NamedTuple):
     resumed_from: int | None  # the checkpoint's generation a resumed run started at
     chunk: int | None = None  # lanes per call of the validation horizon's program
     walk: float = 1.0  # the pick is theta0 + walk (validated[picked] - theta0) (the screen)
+    screen_cut: bool = False  # a wall-clock budget ran out in the screen before a set passed
 
 
 def train_draws(cfg, gen: int, hard=()):
@@ -157,7 +164,36 @@ def walked(theta0, theta, t: float) -> np.ndarray:
     return theta if t == 1 else np.asarray(theta0, np.float64) + t * (theta - theta0)
 
 
-def screen(cfg, problem, validated: list, order: list, chunk: int) -> tuple[int, float]:
+def rounds(lanes: int, chunk: int, workers: int) -> int:
+    """Rounds of ``workers`` calls of ``chunk`` lanes side by side that ``lanes`` lanes take
+    (:meth:`~jaxquad.tune.problem.Problem.forward` pads the last call)."""
+    calls = -(-lanes // chunk)
+    return -(-calls // max(1, workers))
+
+
+def pick_rounds(cfg, chunk: int, workers: int, sets: int = 0) -> tuple[int, int, int]:
+    """Rounds (:func:`rounds`) of what a run does after its last generation: validating
+    ``sets`` waiting sets, one screen call, the test evaluation (``heldout``; the pick and
+    the base on every seed and scale)."""
+    v, h = cfg.validation, cfg.heldout
+    n_val = 2 * v.seeds
+    screen_lanes = 5 * (v.screen_seeds + min(v.screen_nominal, v.screen_seeds))
+    return (
+        rounds((sets + 1) * n_val, chunk, workers) if sets else 0,
+        rounds(screen_lanes, chunk, workers) if v.screen_seeds else 0,
+        rounds(2 * h.seeds * (1 + len(h.scales)), chunk, workers),
+    )
+
+
+def screen(
+    cfg,
+    problem,
+    validated: list,
+    order: list,
+    chunk: int,
+    deadline: float | None = None,
+    reserved: int = SCREEN_CALLS,
+) -> tuple[int, float, bool]:
     """The screen of the pick: the feasible validated sets in ``order`` (best first, at most
     ``validation.screen_candidates``; a set validated twice is screened once), each walked
     back toward the base gains, ``theta0 + t (theta - theta0)`` for ``t`` in
@@ -167,10 +203,13 @@ def screen(cfg, problem, validated: list, order: list, chunk: int) -> tuple[int,
     draws (none: not checked), with a margin: the one-sided ``validation.screen_confidence``
     upper bound of the ratio (:func:`~jaxquad.tune.objective.ratio_bound`) must be within
     it; the per-seed ``max_seed_ratio`` on the stressed ones; no divergence. Returns the row
-    of ``validated`` and the ``t`` of the first pair that passes (-1, 1.0: none); every
-    screened row gets a ``screen`` entry (passed, its ``t``, diverged, seed-mean ratio, its
-    bound and the worst stressed ratio per input, the limits failed): the passing pair's,
-    else the first ``t``'s, with every ``t``'s entry under ``screen_walk``."""
+    of ``validated`` and the ``t`` of the first pair that passes (-1, 1.0: none), and
+    whether ``deadline`` (a :func:`time.perf_counter` time; a wall-clock budget) cut the
+    screen short: after the first ``reserved`` calls (what the budget kept time for), a
+    call that would end past it is not made, and no set passed. Every screened row gets a
+    ``screen`` entry (passed, its ``t``, diverged, seed-mean ratio, its bound and the worst
+    stressed ratio per input, the limits failed): the passing pair's, else the first
+    ``t``'s, with every ``t``'s entry under ``screen_walk``."""
     seeds, scales, nominal, stressed = screen_draws(cfg)
     z = NormalDist().inv_cdf(cfg.validation.screen_confidence)
     limit = 1 + cfg.objective.tolerance
@@ -183,11 +222,16 @@ def screen(cfg, problem, validated: list, order: list, chunk: int) -> tuple[int,
             todo.append(i)
     todo = todo[: cfg.validation.screen_candidates]
     pairs = [(i, t) for i in todo for t in cfg.validation.screen_walk]
-    for c in range(0, len(pairs), 4):
+    call_s = 0.0
+    for n, c in enumerate(range(0, len(pairs), 4)):
+        if deadline is not None and n >= reserved and time.perf_counter() + call_s > deadline:
+            return -1, 1.0, True
+        t1 = time.perf_counter()
         group = pairs[c : c + 4]
         thetas = [walked(theta0, validated[i]["theta"], t) for i, t in group]
         thetas += [thetas[-1]] * (4 - len(thetas))  # one program: four sets a call
         m, b = problem.forward(np.stack(thetas), seeds, scales, "validation", chunk)
+        call_s = max(call_s, time.perf_counter() - t1)
         a = assess(m, b, nominal, stressed, cfg.objective)
         bound = ratio_bound(m, b, nominal, z)
         for k, (i, t) in enumerate(group):
@@ -208,8 +252,8 @@ def screen(cfg, problem, validated: list, order: list, chunk: int) -> tuple[int,
             walk.append(entry)
             validated[i]["screen"] = entry if not fails else walk[0]
             if not fails:
-                return i, float(t)
-    return -1, 1.0
+                return i, float(t), False
+    return -1, 1.0, False
 
 
 def _seed_cap(cfg) -> int:
@@ -257,38 +301,40 @@ def run_study(
             raise ConfigError(f"--resume: {ckpt} was written by another configuration")
         gen, state, history, validated = ck["gen"], ck["state"], ck["history"], ck["validated"]
         timings, spent0, hard = ck["timings"], ck["spent"], ck["hard"]
-        waiting, lane_s = ck.get("waiting", []), ck.get("lane_s")
+        waiting, round_s = ck.get("waiting", []), ck.get("round_s")
         resumed_from = gen
     else:
         resumed_from = None
         gen, state, history, validated, hard = 0, strat.init(), [], [], {}
         timings, spent0 = {"compile": 0.0, "train": 0.0, "validation": 0.0}, 0.0
-        waiting, lane_s = [], None  # (generation, theta, source) to validate; s per lane
+        waiting, round_s = [], None  # (generation, theta, source) to validate; s per round
     cap = _seed_cap(cfg)
     # one program for every call over the validation horizon: validation, long draws, screen
     long_lanes = (strat.popsize + 1) * (cfg.train.long + cfg.train.replay)
     val_chunk = problem.chunk(max(3 * len(vs), long_lanes))
-    block = BLOCK_ROUNDS * getattr(problem, "workers", 1) * val_chunk  # lanes a block fills
+    workers = getattr(problem, "workers", 1)
+    block = BLOCK_ROUNDS * workers * val_chunk  # lanes a block fills
+    v = cfg.validation
+    screen_calls = min(SCREEN_CALLS, -(-v.screen_candidates * len(v.screen_walk) // 4))
 
     def spent():
         return spent0 + time.perf_counter() - t_start
 
     def timed(dt, lanes):
-        """Keep the fastest seconds per lane over the validation horizon seen so far."""
-        nonlocal lane_s
-        lane_s = dt / lanes if lane_s is None else min(lane_s, dt / lanes)
+        """Keep the fastest seconds per round (:func:`rounds`) over the validation horizon
+        seen so far."""
+        nonlocal round_s
+        r = dt / rounds(lanes, val_chunk, workers)
+        round_s = r if round_s is None else min(round_s, r)
 
-    def reserve(sets):
-        """Seconds to keep for validating ``sets`` waiting sets, the screen and the test."""
-        if lane_s is None:
+    def reserve(sets, screen=True):
+        """Seconds to keep for validating ``sets`` waiting sets, ``screen_calls`` screen
+        calls (``screen``) and the test."""
+        if round_s is None:
             return 0.0
-        h = cfg.heldout
-        v = cfg.validation
-        test = 2 * h.seeds * (1 + len(h.scales)) * h.duration
-        scr = 5 * (v.screen_seeds + min(v.screen_nominal, v.screen_seeds)) * v.duration
-        scr *= min(2, -(-v.screen_candidates // 4))  # 2 calls
-        lanes = (test + scr) / v.duration + ((sets + 1) * len(vs) if sets else 0)  # +base
-        return 1.3 * lane_s * lanes + 8.0  # 30 %: calls vary; 8 s: the outputs
+        val, scr, test = pick_rounds(cfg, val_chunk, workers, sets)
+        n = val + (screen_calls * scr if screen else 0) + test
+        return 1.3 * round_s * n + 8.0  # 30 %: calls vary; 8 s: the outputs
 
     def validate():
         """Validate the waiting sets in one forward call."""
@@ -324,7 +370,7 @@ def run_study(
             return
         ck = dict(
             fingerprint=_fingerprint(cfg), gen=gen, state=state, history=history,
-            validated=validated, waiting=waiting, lane_s=lane_s, timings=timings,
+            validated=validated, waiting=waiting, round_s=round_s, timings=timings,
             spent=spent(), hard=hard,
         )  # fmt: skip
         atomic_write(ckpt, pickle.dumps(ck))
@@ -407,7 +453,7 @@ def run_study(
                 best = fav
             waiting += [(gen, fav.copy(), "favourite"), (gen, best.copy(), "best of generation")]
             # validate now if the next ones would not fit in the block (or nothing is timed)
-            if lane_s is None or (len(waiting) + 3) * len(vs) > block:
+            if round_s is None or (len(waiting) + 3) * len(vs) > block:
                 validate()
         save()
         if pause:
@@ -431,14 +477,18 @@ def run_study(
     ok = sorted(
         (i for i, v in enumerate(validated) if v["feasible"]), key=lambda i: (validated[i]["f"], i)
     )
-    picked, walk = (ok[0] if ok else -1), 1.0
+    picked, walk, cut = (ok[0] if ok else -1), 1.0, False
     if ok and cfg.validation.screen_seeds:
         t1 = time.perf_counter()
-        picked, walk = screen(cfg, problem, validated, ok, val_chunk)
+        deadline = None
+        if kind == "seconds":  # the test's time kept
+            deadline = t1 + amount - spent() - (reserve(0, screen=False) if round_s else 0.0)
+        picked, walk, cut = screen(cfg, problem, validated, ok, val_chunk, deadline, screen_calls)
         timings["screen"] = time.perf_counter() - t1
     theta = walked(theta0, validated[picked]["theta"], walk) if picked >= 0 else theta0
     timings["total"] = spent()
     timings = dict(timings)
     return StudyResult(
-        theta, picked, gen, history, validated, timings, stopped, resumed_from, val_chunk, walk
-    )
+        theta, picked, gen, history, validated, timings, stopped, resumed_from, val_chunk, walk,
+        cut,
+    )  # fmt: skip
