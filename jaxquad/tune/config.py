@@ -171,7 +171,7 @@ class Hybrid(_M):
     # natural gradient of the augmented Lagrangian at its mean (pycma's inject);
     # "switch": CMA-ES for `switch` of the budget, then the gradient loop from its mean
     mode: Literal["switch", "inject"] = "switch"
-    switch: Frac = 0.7  # mode "switch": share of the budget CMA-ES gets
+    switch: Frac = 0.7  # mode "switch": share of the generations' budget CMA-ES gets
     start: NonNeg = 2  # mode "inject": first generation with a gradient
     length: Annotated[float, Field(gt=0, le=1)] = 0.5  # "inject": Mahalanobis length / sqrt(n)
 

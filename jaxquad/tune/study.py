@@ -392,7 +392,12 @@ def run_study(
             sets = len(waiting) + 2 * ((gen + 1) % cfg.validation.every == 0)
             if spent() + last_gen_s + reserve(sets) > amount:
                 break
-        frac = gen / amount if kind == "generations" else min(1.0, spent() / amount)
+        # the share of the generations' budget spent: a wall-clock budget's generations
+        # get what the pick's reserve leaves (the hybrid switches on it)
+        if kind == "generations":
+            frac = gen / amount
+        else:
+            frac = min(1.0, spent() / max(amount - reserve(len(waiting) + 2), 1e-9))
         t1 = time.perf_counter()
         ask = strat.ask(state, frac)
         (seeds, scales), (lseeds, lscales) = train_draws(cfg, gen, hard)
