@@ -167,6 +167,12 @@ class Problem(NamedTuple):
         if id(fn) not in _COMPILING:
             _COMPILING[id(fn)] = _POOL.submit(lambda: fn.lower(*args).compile())
 
+    @staticmethod
+    def compiling() -> bool:
+        """Whether a background compile (:meth:`precompile_grad`) is still running: calls
+        timed meanwhile share the cores with it."""
+        return any(not f.done() for f in _COMPILING.values())
+
 
 _POOL = ThreadPoolExecutor(1, thread_name_prefix="jaxquad-compile")
 _COMPILING: dict = {}  # id(jitted program) -> Future of its compiled executable

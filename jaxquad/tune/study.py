@@ -322,8 +322,10 @@ def run_study(
 
     def timed(dt, lanes):
         """Keep the fastest seconds per round (:func:`rounds`) over the validation horizon
-        seen so far."""
+        seen so far (not while a background compile shares the cores: the hybrid's)."""
         nonlocal round_s
+        if getattr(problem, "compiling", lambda: False)():
+            return
         r = dt / rounds(lanes, val_chunk, workers)
         round_s = r if round_s is None else min(round_s, r)
 
