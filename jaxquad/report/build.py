@@ -208,17 +208,13 @@ def missions_dict(cfg, missions: dict) -> dict:
     return out
 
 
-def report_dict(
-    cfg, base_cfg, results: dict, params: dict, env: dict, text: str, designs: dict | None = None
-):
+def report_dict(cfg, base_cfg, results: dict, params: dict, env: dict, text: str, designs: dict):
     """``report.json`` but for its last key, ``run`` (what differs between two runs of one
     report: timings, date; the rest is bit-identical), which the caller adds once the run is
     over. ``results``: :func:`montecarlo.collect` (one entry per compared set, the first the
     baseline); ``params``: each set's params; ``env``: :func:`jaxquad.jobs.environment`;
     ``text``: the resolved config TOML; ``designs``: each set's ``[design]`` fields (a tuned
-    set flies the design it was tuned with; default: the base's for every set)."""
-    if designs is None:
-        designs = {label: base_cfg.design.model_dump() for label in results}
+    set flies the design it was tuned with)."""
     sim = cfg.sim_config()
     family = cfg.disturbance_family()
     sets, compared = sets_and_compare(cfg, results)

@@ -278,15 +278,15 @@ def _gains(report: dict) -> str:
     return "".join(out)
 
 
-def _design_diff(report: dict) -> dict[str, list]:
-    """The ``[design]`` fields whose value is not the same for every set: field -> values in
-    set order (empty: every set flies one design)."""
+def _design_diff(report: dict) -> tuple[list[str], dict[str, list]]:
+    """The sets with a ``[design]`` record, in page order, and the fields whose value is not
+    the same for every one of them: field -> values in that order (empty: one design)."""
     designs = report.get("design", {})
     labels = [lab for lab in report["sets"] if lab in designs]
-    if len(labels) < 2:
-        return {}
+    if not labels:
+        return labels, {}
     first = designs[labels[0]]
-    return {
+    return labels, {
         f: [designs[lab][f] for lab in labels]
         for f in first
         if any(designs[lab][f] != first[f] for lab in labels[1:])
@@ -296,10 +296,9 @@ def _design_diff(report: dict) -> dict[str, list]:
 def _design_note(report: dict) -> str:
     """One line under the intro when the sets fly different designs: a tuned set keeps the
     ``[design]`` it was tuned with, so its column is not its gains alone."""
-    diff = _design_diff(report)
+    labels, diff = _design_diff(report)
     if not diff:
         return ""
-    labels = [lab for lab in report["sets"] if lab in report["design"]]
     parts = [
         f"<code>{_e(f)}</code> "
         + ", ".join(f"{_e(lab)} {_e(_val(v))}" for lab, v in zip(labels, vals, strict=True))
@@ -319,11 +318,10 @@ def _val(v) -> str:
 
 def _designs(report: dict) -> str:
     """Every set's ``[design]`` side by side: a row per field, the fields that differ first."""
-    designs = report.get("design", {})
-    labels = [lab for lab in report["sets"] if lab in designs]
+    labels, diff = _design_diff(report)
     if not labels:
         return ""
-    diff = _design_diff(report)
+    designs = report["design"]
     fields = [*diff, *(f for f in designs[labels[0]] if f not in diff)]
     rows = [[_e(f) + (" (differs)" if f in diff else ""),
              *[_e(_val(designs[lab][f])) for lab in labels]] for f in fields]  # fmt: skip
@@ -333,16 +331,7 @@ def _designs(report: dict) -> str:
 
 
 def _kv(d: dict) -> str:
-    rows = [
-        [
-            _e(k),
-            _e(json.dumps(v))
-            if isinstance(v, list | dict)
-            else _e(fmt(v) if isinstance(v, float) else v),
-        ]
-        for k, v in d.items()
-    ]
-    return _table(["field", "value"], rows)
+    return _table(["field", "value"], [[_e(k), _e(_val(v))] for k, v in d.items()])
 
 
 def _details(title: str, body: str) -> str:

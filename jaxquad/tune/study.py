@@ -68,6 +68,8 @@ VAL_FIELDS = ("f", "rms", "diverged", "violation")
 #: screen calls a wall-clock budget keeps time for (the default problem's three streams
 #: needed 1, 1 and 5; a call is 5 sets x 576 draws x 80 s, ~95 s on the 2-core machine)
 SCREEN_CALLS = 2
+#: walked sets a screen call flies (one program: these and the base)
+SCREEN_SETS = 4
 #: waiting sets are validated when the next ones would not fit in this many rounds of the
 #: workers' calls (the default problem: 24 sets, 12 generations, in 8 calls of 104 lanes)
 BLOCK_ROUNDS = 4
@@ -175,12 +177,11 @@ def pick_rounds(cfg, chunk: int, workers: int, sets: int = 0) -> tuple[int, int,
     """Rounds (:func:`rounds`) of what a run does after its last generation: validating
     ``sets`` waiting sets, one screen call, the test evaluation (``heldout``; the pick and
     the base on every seed and scale)."""
-    v, h = cfg.validation, cfg.heldout
-    n_val = 2 * v.seeds
-    screen_lanes = 5 * (v.screen_seeds + min(v.screen_nominal, v.screen_seeds))
+    h = cfg.heldout
+    n_val, n_screen = len(validation_draws(cfg)[0]), len(screen_draws(cfg)[0])
     return (
         rounds((sets + 1) * n_val, chunk, workers) if sets else 0,
-        rounds(screen_lanes, chunk, workers) if v.screen_seeds else 0,
+        rounds((SCREEN_SETS + 1) * n_screen, chunk, workers) if n_screen else 0,
         rounds(2 * h.seeds * (1 + len(h.scales)), chunk, workers),
     )
 
@@ -223,13 +224,13 @@ def screen(
     todo = todo[: cfg.validation.screen_candidates]
     pairs = [(i, t) for i in todo for t in cfg.validation.screen_walk]
     call_s = 0.0
-    for n, c in enumerate(range(0, len(pairs), 4)):
+    for n, c in enumerate(range(0, len(pairs), SCREEN_SETS)):
         if deadline is not None and n >= reserved and time.perf_counter() + call_s > deadline:
             return -1, 1.0, True
         t1 = time.perf_counter()
-        group = pairs[c : c + 4]
+        group = pairs[c : c + SCREEN_SETS]
         thetas = [walked(theta0, validated[i]["theta"], t) for i, t in group]
-        thetas += [thetas[-1]] * (4 - len(thetas))  # one program: four sets a call
+        thetas += [thetas[-1]] * (SCREEN_SETS - len(thetas))  # one program: the same sets a call
         m, b = problem.forward(np.stack(thetas), seeds, scales, "validation", chunk)
         call_s = max(call_s, time.perf_counter() - t1)
         a = assess(m, b, nominal, stressed, cfg.objective)
@@ -315,7 +316,7 @@ def run_study(
     workers = getattr(problem, "workers", 1)
     block = BLOCK_ROUNDS * workers * val_chunk  # lanes a block fills
     v = cfg.validation
-    screen_calls = min(SCREEN_CALLS, -(-v.screen_candidates * len(v.screen_walk) // 4))
+    screen_calls = min(SCREEN_CALLS, -(-v.screen_candidates * len(v.screen_walk) // SCREEN_SETS))
 
     def spent():
         return spent0 + time.perf_counter() - t_start
