@@ -13,12 +13,12 @@ F64 = jnp.float64
 
 
 @functools.cache
-def _loss_fn(remat):
+def _loss_fn(remat, block=0):
     """``(loss, gains0, grad)``: one compiled ``grad`` (w.r.t. lam and gamma_mu) per remat
-    setting, shared by the tests of this file."""
+    setting (``block``: checkpoints of that many steps too), shared by the tests here."""
     sc = paper_scenario(F64)
     p = PTCMParams(ptcm_gains(F64), default_design(F64))
-    cfg = SimConfig(duration=0.3, windows=((0.0, 0.3),), decimate=0, remat=remat)
+    cfg = SimConfig(duration=0.3, windows=((0.0, 0.3),), decimate=0, remat=remat, remat_block=block)
 
     def loss(lam, gamma_mu):
         gains = p.gains._replace(lam=lam, gamma_mu=gamma_mu)
@@ -49,6 +49,16 @@ def test_remat_does_not_change_the_gradient():
     _, _, grad_p = _loss_fn(remat=False)
     for gr, gp in zip(grad_r(g0.lam, g0.gamma_mu), grad_p(g0.lam, g0.gamma_mu), strict=True):
         np.testing.assert_allclose(gr, gp, rtol=1e-9, atol=1e-14)
+
+
+def test_block_checkpoints_do_not_change_the_gradient():
+    """Checkpoints of blocks of 17 of the 300 steps (17 blocks and a remainder of 11 steps)
+    around the per-step ones (the tuner's gradient past ``PER_STEP_LANE_STEPS``), against
+    the rollout kept whole."""
+    _, g0, grad_p = _loss_fn(remat=False)
+    _, _, grad_b = _loss_fn(remat=True, block=17)
+    for gb, gp in zip(grad_b(g0.lam, g0.gamma_mu), grad_p(g0.lam, g0.gamma_mu), strict=True):
+        np.testing.assert_allclose(gb, gp, rtol=1e-9, atol=1e-14)
 
 
 def test_lanes_gradient_matches_per_lane_gradients():

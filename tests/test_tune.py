@@ -1062,6 +1062,25 @@ def test_closed_loop_lagrangian_gradient_matches_central_differences(f64_problem
     assert np.isfinite(loss) and abs(loss - np.log(e.mean())) < 10.0
 
 
+def test_the_gradient_checkpoints_blocks_only_past_the_per_step_limit():
+    """Per-step checkpoints alone while draws x steps fit ``PER_STEP_LANE_STEPS``, blocks of
+    ~sqrt(steps) around them past it; a configured block is kept; the forward has none."""
+    from jaxquad.tune import problem as pr
+
+    raw = tomllib.loads(SMOKE.read_text())
+    p = pr.make_problem(parse_tune_config(raw))
+    n = p.sim("train").n_steps
+    fits = pr.PER_STEP_LANE_STEPS // n
+    assert n > 4 and fits > 0
+    assert p.sim("train", True, fits) == p.sim("train", True, 1)
+    assert (p.sim("train", True, fits).remat, p.sim("train", True, fits).remat_block) == (True, 0)
+    assert p.sim("train", True, fits + 1).remat_block == int(np.sqrt(n))
+    assert p.sim("train", False, fits + 1).remat_block == 0
+    raw["gradient"] = {**raw.get("gradient", {}), "remat_block": 3}
+    q = pr.make_problem(parse_tune_config(raw))
+    assert q.sim("train", True, 1).remat_block == q.sim("train", True, fits + 1).remat_block == 3
+
+
 def test_tuning_programs_are_a_bounded_lru(monkeypatch):
     """Jitted tuning programs are kept by value (a second request is the same object) in a
     bounded LRU, whose evictions drop their background compiles too."""

@@ -163,7 +163,7 @@ class Gradient(_M):
     clip_norm: Pos = 1.0
     penalty: Pos = 10.0  # augmented Lagrangian mu
     dual_step: Pos = 1.0  # multiplier step per unit of g after each gradient step
-    remat_block: NonNeg | None = None  # None: ~sqrt(steps); 0: step checkpoints only
+    remat_block: NonNeg | None = None  # None: 0 up to 2^21 draw-steps, else ~sqrt(steps)
 
 
 class Hybrid(_M):

@@ -67,12 +67,16 @@ class Problem(NamedTuple):
     def theta0(self) -> np.ndarray:
         return self.space.to_log(self.params.gains)
 
-    def sim(self, section: str, remat: bool = False) -> SimConfig:
+    def sim(self, section: str, remat: bool = False, lanes: int = 0) -> SimConfig:
+        """The section's rollout; ``remat``: checkpointed for reverse mode over ``lanes``
+        draws, every step, and also in blocks of ``gradient.remat_block`` steps (default:
+        none while ``lanes x steps <= PER_STEP_LANE_STEPS``, else ~sqrt(steps))."""
         s = getattr(self.cfg, section)
         dt = self.cfg.train.dt
         n = int(round(s.duration / dt))
         block = self.cfg.gradient.remat_block
-        block = max(1, int(math.sqrt(n))) if block is None else block
+        if block is None:
+            block = 0 if lanes * n <= PER_STEP_LANE_STEPS else max(1, int(math.sqrt(n)))
         return SimConfig(
             dt=dt,
             duration=s.duration,
@@ -127,7 +131,7 @@ class Problem(NamedTuple):
         return {k: v[:P] for k, v in m.items()}, {k: v[P] for k, v in m.items()}
 
     def _grad_args(self, theta, seeds, scales, base, nominal, lam, mu):
-        sim, obj = self.sim("train", True), self.cfg.objective
+        sim, obj = self.sim("train", True, len(seeds)), self.cfg.objective
         fn = _grad_program(self.controller, self.family.structure, sim, self.space, obj)
         args = (
             self.params,
@@ -174,6 +178,13 @@ class Problem(NamedTuple):
         return any(not f.done() for f in _COMPILING.values())
 
 
+#: the gradient checkpoints every step and nothing more while draws x steps stay at most
+#: this: the backward pass then keeps one carry per step (PTCM: ~540 bytes a draw-step in
+#: float32, 0.64 GiB at 64 draws x 20 s; at this limit ~1.1 GiB, float64 twice that) and
+#: recomputes each step once, where blocks of ~sqrt(steps) recompute every step twice.
+#: Measured at 64 draws x 20 s: compile 27-47 s against 52-64 s, a call as fast or up to
+#: ~15 % faster (``benchmarks.gradient_cost``, docs/tuning.md "Per-step checkpoints only")
+PER_STEP_LANE_STEPS = 2**21
 _POOL = ThreadPoolExecutor(1, thread_name_prefix="jaxquad-compile")
 _COMPILING: dict = {}  # id(jitted program) -> Future of its compiled executable
 #: most jitted tuning programs kept (a run uses 2-4; least recently used evicted first)
