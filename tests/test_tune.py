@@ -103,6 +103,7 @@ def test_smoke_run_through_the_cli(smoke_run):
     ):  # fmt: skip
         assert (out / f).stat().st_size > 0, f
     assert "tracking_improvement" in stdout and "stressed x1.2" in stdout
+    assert "start-up 0.05-0.2 s (reported, not constrained)" in stdout
     cfg = jq.load_config(out / "gains.toml")  # a fragment simulate accepts
     assert cfg.ptcm.gamma_f == [5, 6, 8, 6, 2, 2]  # not tuned: Table 2
     hist = list(csv.DictReader(open(out / "history.csv")))
@@ -241,6 +242,9 @@ def test_resume_refuses_another_configuration(smoke_run, tmp_path, capsys):
         ({"heldout": {"seed_start": 100001}}, "heldout.seed_start"),
         ({"heldout": {"scales": [2.0]}}, "heldout.scales"),
         ({"heldout": {"ci": 1.5}}, "heldout.ci"),
+        ({"heldout": {"startup": [0.2, 0.1]}}, "heldout.startup"),
+        ({"heldout": {"startup": [0.1, 9.0]}}, "heldout.startup"),
+        ({"heldout": {"startup": [0.1]}}, "heldout.startup"),
         ({"heldout": {"seed_start": 2**31 - 2}}, "heldout.seed_start"),
         ({"cmaes": {"popsize": 2}}, "cmaes.popsize"),
         ({"cmaes": {"sigma": 0}}, "cmaes.sigma"),
@@ -1014,6 +1018,18 @@ def test_heldout_summary_recomputed_from_the_per_seed_file(smoke_run):
             )
         for name in ("tuned", "table2"):
             assert sec["diverged"][name] == sum(int(r["diverged"]) for r in get[name])
+        st = sec["startup"]  # the start-up window's, from its own columns
+        assert st["window"] == cfg["heldout"]["startup"]
+        for name in ("tuned", "table2"):
+            e0 = [sum(float(r[f"startup_ms_{a}"]) for a in "zxy") for r in get[name]]
+            assert st["position_rms"][name] == pytest.approx((sum(e0) / n) ** 0.5, rel=1e-12)
+        for j in range(1, 5):
+            c = {k: [float(r[f"startup_chattering_u{j}"]) for r in v] for k, v in get.items()}
+            assert st["chattering_ratio"][f"u{j}"] == pytest.approx(
+                sum(c["tuned"]) / sum(c["table2"]), rel=1e-12
+            )
+            per = sorted(a / b for a, b in zip(c["tuned"], c["table2"], strict=True))
+            assert st["chattering_ratio_per_seed"][f"u{j}"]["max"] == pytest.approx(per[-1])
 
 
 # --- the closed-loop gradient ------------------------------------------------------------

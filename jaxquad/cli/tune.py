@@ -135,6 +135,15 @@ def run(args) -> int:
             f"{s['diverged']}, chattering ratio "
             + " ".join(f"{k}={v:.3f}" for k, v in s["chattering_ratio"].items())
         )
+        if "startup" in s:
+            su = s["startup"]
+            w, rms = su["window"], su["position_rms"]
+            print(
+                f"  start-up {w[0]:g}-{w[1]:g} s (reported, not constrained): position RMS "
+                f"{1e3 * rms['tuned']:.2f} mm (Table 2 {1e3 * rms['table2']:.2f}), "
+                "chattering ratio "
+                + " ".join(f"{k}={v:.2f}" for k, v in su["chattering_ratio"].items())
+            )
         for name, st in s["stressed"].items():
             worst = max(
                 (v["max"] for v in st["chattering_ratio_per_seed"].values() if v), default=0

@@ -136,6 +136,10 @@ class Heldout(_M):
     seed_start: NonNeg = 2_000_000
     duration: Pos = 80.0
     window: Pair = [10.0, 80.0]
+    # reported, never constrained: heldout.json "startup" over [t0, t1]; default (None):
+    # [0.5, window[0]], the start-up after the response to the initial error (its first
+    # 0.5 s, which every gain set shares; none if window[0] <= 0.5); [] turns it off
+    startup: Annotated[list[float], Field(max_length=2)] | None = None
     scales: list[Pos] = [1.2, 1.5]  # stressed sections, same seeds
     chunk: PosInt = 32  # seeds per evaluate call
     bootstrap: PosInt = 1000
@@ -144,6 +148,12 @@ class Heldout(_M):
     # parameters, or family = true with ranges): heldout.json "missions", same seeds and
     # scales; the top-level sections are on the training mission (`reference`)
     missions: dict[str, dict] | None = None
+
+    def startup_window(self) -> tuple[float, float] | None:
+        """The start-up window ``(t0, t1)`` of ``startup``, or None (no start-up section)."""
+        if self.startup is None:
+            return (0.5, self.window[0]) if self.window[0] > 0.5 else None
+        return tuple(self.startup) if self.startup else None
 
 
 class CMAES(_M):
@@ -248,6 +258,10 @@ class TuneConfig(_M):
             if not 0 <= s.window[0] < s.window[1] <= s.duration:
                 msg = f"must satisfy 0 <= t0 < t1 <= duration = {s.duration:g}"
                 raise _Field(f"{sec}.window", msg)
+        st = self.heldout.startup
+        if st and (len(st) != 2 or not 0 <= st[0] < st[1] <= self.heldout.duration):
+            msg = f"[] or [t0, t1] with 0 <= t0 < t1 <= duration = {self.heldout.duration:g}"
+            raise _Field("heldout.startup", msg)
         self._check_seed_ranges()
         try:
             fam = self.disturbance_family()

@@ -5,8 +5,10 @@ with paired bootstrap confidence intervals (:func:`jaxquad.stats.paired_bootstra
 ``tracking_improvement = 1 - RMS_tuned / RMS_table2`` where ``RMS`` is the root of the mean
 over the seeds of ``ms_z + ms_x + ms_y`` over ``heldout.window`` (positive is better);
 ``chattering_ratio`` u1..u4 is the ratio of the seed-mean chattering indices;
-``chattering_ratio_per_seed`` their seed-by-seed ratio (median, p95, max, seeds above 1
-and 2). The per-seed numbers behind every summary are written beside it
+``chattering_ratio_per_seed`` their seed-by-seed ratio (median, p95, max, seeds above 1,
+2 and 3). ``startup`` (``heldout.startup_window()``) gives the same chattering numbers and both
+position RMS over the start-up window, before ``heldout.window``: reported, not constrained
+anywhere. The per-seed numbers behind every summary are written beside it
 (``heldout_seeds.csv``).
 """
 
@@ -22,6 +24,9 @@ __all__ = ["evaluate_heldout", "summarise", "mission_summary", "per_seed_rows", 
 SEED_COLUMNS = (
     "scale", "seed", "set", "ms_z", "ms_x", "ms_y",
     "chattering_u1", "chattering_u2", "chattering_u3", "chattering_u4", "diverged",
+    "startup_ms_z", "startup_ms_x", "startup_ms_y",
+    "startup_chattering_u1", "startup_chattering_u2", "startup_chattering_u3",
+    "startup_chattering_u4",
 )  # fmt: skip
 
 
@@ -54,7 +59,32 @@ def _section(tuned, base, h, rng) -> dict:
             return 1 - np.sqrt(pos[0, i].mean() / pos[1, i].mean())
 
     ci, bad = paired_bootstrap(impr, S, h.bootstrap, h.ci, rng)
-    ch = np.stack([tuned["chattering"][:, 0], base["chattering"][:, 0]])  # (2, S, 4)
+    mean, per_seed = _chattering(tuned, base, 0)
+    return {
+        "tracking_improvement": float(impr(np.arange(S))),
+        "tracking_improvement_ci": ci,
+        "bootstrap_nonfinite": bad,
+        "position_rms": {
+            "tuned": float(np.sqrt(pos[0].mean())),
+            "table2": float(np.sqrt(pos[1].mean())),
+        },
+        "position_rms_p95": {
+            "tuned": float(np.quantile(np.sqrt(pos[0]), 0.95)),
+            "table2": float(np.quantile(np.sqrt(pos[1]), 0.95)),
+        },
+        "chattering_ratio": mean,
+        "chattering_ratio_per_seed": per_seed,
+        "diverged": {"tuned": int(tuned["diverged"].sum()), "table2": int(base["diverged"].sum())},
+        "rms_axis": {
+            n: {a: float(np.sqrt(d["ms"][:, 0, i].mean())) for i, a in zip(POS, "zxy", strict=True)}
+            for n, d in (("tuned", tuned), ("table2", base))
+        },
+    }
+
+
+def _chattering(tuned, base, w: int):
+    """Window ``w``'s seed-mean chattering ratio per input and the per-seed ratios' summary."""
+    ch = np.stack([tuned["chattering"][:, w], base["chattering"][:, w]])  # (2, S, 4)
     mean = ch.mean(1)
     with np.errstate(divide="ignore", invalid="ignore"):
         r = ch[0] / ch[1]
@@ -69,28 +99,25 @@ def _section(tuned, base, h, rng) -> dict:
             "seeds_above_2": int(np.sum(rj > 2)),
             "seeds_above_3": int(np.sum(rj > 3)),
         }  # fmt: skip
+    ratio = {
+        f"u{j + 1}": float(mean[0, j] / mean[1, j]) if mean[1, j] > 0 else float("nan")
+        for j in range(4)
+    }
+    return ratio, per_seed
+
+
+def _startup(tuned, base, window) -> dict:
+    """The start-up window's (index 1) chattering and position RMS, tuned and base."""
+    ratio, per_seed = _chattering(tuned, base, 1)
+    rms = {
+        n: float(np.sqrt(d["ms"][:, 1][:, POS].sum(-1).mean()))
+        for n, d in (("tuned", tuned), ("table2", base))
+    }
     return {
-        "tracking_improvement": float(impr(np.arange(S))),
-        "tracking_improvement_ci": ci,
-        "bootstrap_nonfinite": bad,
-        "position_rms": {
-            "tuned": float(np.sqrt(pos[0].mean())),
-            "table2": float(np.sqrt(pos[1].mean())),
-        },
-        "position_rms_p95": {
-            "tuned": float(np.quantile(np.sqrt(pos[0]), 0.95)),
-            "table2": float(np.quantile(np.sqrt(pos[1]), 0.95)),
-        },
-        "chattering_ratio": {
-            f"u{j + 1}": float(mean[0, j] / mean[1, j]) if mean[1, j] > 0 else float("nan")
-            for j in range(4)
-        },
+        "window": list(window),
+        "position_rms": rms,
+        "chattering_ratio": ratio,
         "chattering_ratio_per_seed": per_seed,
-        "diverged": {"tuned": int(tuned["diverged"].sum()), "table2": int(base["diverged"].sum())},
-        "rms_axis": {
-            n: {a: float(np.sqrt(d["ms"][:, 0, i].mean())) for i, a in zip(POS, "zxy", strict=True)}
-            for n, d in (("tuned", tuned), ("table2", base))
-        },
     }
 
 
@@ -99,7 +126,14 @@ def summarise(cfg, evals: dict) -> dict:
     h = cfg.heldout
     rng = np.random.default_rng(cfg.seed)
     scales = list(evals)
-    top = _section(*evals[scales[0]], h, rng)
+
+    def section(s):
+        out = _section(*evals[s], h, rng)
+        if h.startup_window():
+            out["startup"] = _startup(*evals[s], h.startup_window())
+        return out
+
+    top = section(scales[0])
     out = {
         "seeds": [h.seed_start, h.seed_start + h.seeds],
         "n_seeds": h.seeds,
@@ -107,7 +141,7 @@ def summarise(cfg, evals: dict) -> dict:
         "window": list(h.window),
         "ci_level": h.ci,
         **top,
-        "stressed": {f"x{s:g}": _section(*evals[s], h, rng) for s in scales[1:]},
+        "stressed": {f"x{s:g}": section(s) for s in scales[1:]},
     }
     return out
 
@@ -127,6 +161,9 @@ def per_seed_rows(cfg, evals: dict) -> list[list]:
     for s, pair in evals.items():
         for name, d in zip(("tuned", "table2"), pair, strict=True):
             ms, ch = d["ms"][:, 0], d["chattering"][:, 0]
+            nan = np.full((len(seeds), 7), np.nan)
+            st = np.c_[d["ms"][:, 1][:, POS], d["chattering"][:, 1]] if h.startup_window() else nan
             for k, seed in enumerate(seeds):
-                rows.append([s, int(seed), name, *ms[k, POS], *ch[k], int(bool(d["diverged"][k]))])
+                dv = int(bool(d["diverged"][k]))
+                rows.append([s, int(seed), name, *ms[k, POS], *ch[k], dv, *st[k]])
     return rows

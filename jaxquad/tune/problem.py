@@ -68,19 +68,21 @@ class Problem(NamedTuple):
         return self.space.to_log(self.params.gains)
 
     def sim(self, section: str, remat: bool = False, lanes: int = 0) -> SimConfig:
-        """The section's rollout; ``remat``: checkpointed for reverse mode over ``lanes``
-        draws, every step, and also in blocks of ``gradient.remat_block`` steps (default:
-        none while ``lanes x steps <= PER_STEP_LANE_STEPS``, else ~sqrt(steps))."""
+        """The section's rollout: its window, then the test's start-up window if it has one
+        (``heldout.startup``). ``remat``: checkpointed for reverse mode over ``lanes`` draws,
+        every step, and also in blocks of ``gradient.remat_block`` steps (default: none
+        while ``lanes x steps <= PER_STEP_LANE_STEPS``, else ~sqrt(steps))."""
         s = getattr(self.cfg, section)
         dt = self.cfg.train.dt
         n = int(round(s.duration / dt))
         block = self.cfg.gradient.remat_block
         if block is None:
             block = 0 if lanes * n <= PER_STEP_LANE_STEPS else max(1, int(math.sqrt(n)))
+        startup = s.startup_window() if section == "heldout" else None  # (heldout.py)
         return SimConfig(
             dt=dt,
             duration=s.duration,
-            windows=(tuple(s.window),),
+            windows=(tuple(s.window),) + ((tuple(startup),) if startup else ()),
             remat=remat,
             remat_block=block if remat and 1 < block < n else 0,
         )
