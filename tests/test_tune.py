@@ -33,6 +33,7 @@ from jaxquad.tune import load_tune_config, objective, parse_tune_config, strateg
 from jaxquad.tune.config import PROBLEM_DESIGN
 from jaxquad.tune.heldout import SEED_COLUMNS
 from jaxquad.tune.study import (
+    failures,
     pick_rounds,
     run_study,
     screen,
@@ -245,6 +246,9 @@ def test_resume_refuses_another_configuration(smoke_run, tmp_path, capsys):
         ({"heldout": {"startup": [0.2, 0.1]}}, "heldout.startup"),
         ({"heldout": {"startup": [0.1, 9.0]}}, "heldout.startup"),
         ({"heldout": {"startup": [0.1]}}, "heldout.startup"),
+        ({"objective": {"startup_ratio": 1.5}, "method": "gradient"}, "objective.startup_ratio"),
+        ({"objective": {"startup_ratio": 0}}, "objective.startup_ratio"),
+        ({"objective": {"startup_ratio": 1.5}}, "objective.startup_ratio"),  # smoke window 0.2 s
         ({"heldout": {"seed_start": 2**31 - 2}}, "heldout.seed_start"),
         ({"cmaes": {"popsize": 2}}, "cmaes.popsize"),
         ({"cmaes": {"sigma": 0}}, "cmaes.sigma"),
@@ -346,6 +350,29 @@ def _metrics(ms_pos, ch, dv):
     ms[..., 0, 0], ms[..., 0, 4], ms[..., 0, 5] = 0.5 * ms_pos, 0.25 * ms_pos, 0.25 * ms_pos
     ms[..., 0, 1] = 99.0  # attitude: not in the objective
     return {"ms": ms, "chattering": ch[..., None, :], "diverged": np.asarray(dv, bool)}
+
+
+def test_the_start_up_limit_by_hand():
+    """``objective.startup_ratio``: the seed-mean chattering over the start-up window (the
+    metrics' second) of each constrained input against the base's, on the nominal draws;
+    the violation adds log(ratio / limit) where it is above; failures() names it."""
+    cfg = parse_tune_config({"objective": {"startup_ratio": 1.5}})
+    ch = np.ones((3, 3, 2, 4))  # (P, S, window, input)
+    ch[1, :2, 1, 2] = [2.0, 1.6]  # u3 start-up seed mean 1.8 > 1.5 (nominal draws)
+    ch[1, 2, 1, 1] = 9.0  # u2 on the stressed draw: not in the seed mean
+    ch[2, :2, 1, 0] = 9.0  # u1: not constrained
+    ms = np.zeros((3, 3, 2, 6))
+    ms[:, :, :, 0] = 1.0
+    m = {"ms": ms, "chattering": ch, "diverged": np.zeros((3, 3), bool)}
+    base = {"ms": ms[0], "chattering": np.ones((3, 2, 4)), "diverged": np.zeros(3, bool)}
+    nominal, stressed = np.array([1, 1, 0], bool), np.array([0, 0, 1], bool)
+    a = objective.assess(m, base, nominal, stressed, cfg.objective)
+    np.testing.assert_allclose(a.startup[1], [1.0, 1.0, 1.8, 1.0], rtol=1e-14)
+    np.testing.assert_allclose(a.violation, [0.0, np.log(1.8 / 1.5), 0.0], rtol=1e-12)
+    assert list(a.feasible) == [True, False, True]
+    assert failures(cfg, a, 1) == "u3 start-up ratio 1.8 > 1.5" and failures(cfg, a, 0) == ""
+    off = objective.assess(m, base, nominal, stressed, parse_tune_config({}).objective)
+    assert off.startup is None and list(off.feasible) == [True, True, True]
 
 
 def test_assess_by_hand():

@@ -69,6 +69,12 @@ STRESS_SCALED = ("gust_amp", "d14_amp", "dm_amp", "dIxy_amp", "dIz_amp")
 INPUTS = ("u1", "u2", "u3", "u4")
 
 
+#: where the start-up window of ``objective.startup_ratio`` and of the test's default
+#: ``heldout.startup`` begins: after the response to the initial error, which every gain set
+#: shares (docs/tuning.md, "The start-up, outside every window")
+STARTUP_FROM = 0.5
+
+
 class Objective(_M):
     """minimise ``risk`` of the per-seed position mean square subject to the chattering and
     divergence constraints (docs/tuning.md, "The problem")."""
@@ -78,6 +84,10 @@ class Objective(_M):
     constrained: list[Literal["u1", "u2", "u3", "u4"]] = ["u2", "u3", "u4"]
     tolerance: Annotated[float, Field(ge=0, le=1)] = 0.02  # seed-mean index <= (1 + tol) x base
     max_seed_ratio: Annotated[float, Field(gt=1)] = 3.0  # per stressed seed, index / base's
+    # off (None) by default: a limit on the seed-mean chattering index of the constrained
+    # inputs over the start-up, 0.5 s to the window's start (STARTUP_FROM), over the base's
+    # on the same nominal draws; CMA-ES and random search (docs/tuning.md, "The start-up")
+    startup_ratio: Annotated[float, Field(gt=0)] | None = None
 
 
 class Train(_M):
@@ -152,7 +162,8 @@ class Heldout(_M):
     def startup_window(self) -> tuple[float, float] | None:
         """The start-up window ``(t0, t1)`` of ``startup``, or None (no start-up section)."""
         if self.startup is None:
-            return (0.5, self.window[0]) if self.window[0] > 0.5 else None
+            t0 = STARTUP_FROM
+            return (t0, self.window[0]) if self.window[0] > t0 else None
         return tuple(self.startup) if self.startup else None
 
 
@@ -258,6 +269,14 @@ class TuneConfig(_M):
             if not 0 <= s.window[0] < s.window[1] <= s.duration:
                 msg = f"must satisfy 0 <= t0 < t1 <= duration = {s.duration:g}"
                 raise _Field(f"{sec}.window", msg)
+        if self.objective.startup_ratio is not None:
+            if self.method in ("gradient", "hybrid"):
+                msg = "a start-up limit is for method cmaes or random (no Lagrangian term)"
+                raise _Field("objective.startup_ratio", msg)
+            for sec in ("train", "validation"):
+                if getattr(self, sec).window[0] <= STARTUP_FROM:
+                    msg = f"needs {sec}.window to start after {STARTUP_FROM:g} s"
+                    raise _Field("objective.startup_ratio", msg)
         st = self.heldout.startup
         if st and (len(st) != 2 or not 0 <= st[0] < st[1] <= self.heldout.duration):
             msg = f"[] or [t0, t1] with 0 <= t0 < t1 <= duration = {self.heldout.duration:g}"

@@ -14,8 +14,12 @@ base gains on the same draws::
                                                objective.constrained            (<= 0)
     w_j   = log(max_{s stressed} c_sj / c0_sj) - log(max_seed_ratio)   per stressed seed (<= 0)
     d     = number of diverged draws                                                 (= 0)
+    s_j   = log(mean c_sj / mean c0_sj over the start-up window) - log(startup_ratio)
+                                               optional (objective.startup_ratio): nominal
+                                               draws, 0.5 s to the window's start   (<= 0)
 
-``violation = sum_j max(g_j, 0) + sum_j max(w_j, 0) + d``; a set is feasible when it is 0.
+``violation = sum_j max(g_j, 0) + sum_j max(w_j, 0) + d (+ sum_j max(s_j, 0))``; a set is
+feasible when it is 0.
 Ranking is feasibility first (Deb's rule: every feasible set before every infeasible one,
 feasible sets by ``f``, infeasible ones by ``violation``), so no penalty weight has to be
 tuned per problem. The gradient strategy differentiates an augmented Lagrangian of the same
@@ -47,6 +51,7 @@ class Assessment(NamedTuple):
     diverged: np.ndarray  # (P,) diverged draws
     violation: np.ndarray  # (P,) 0 = feasible
     rms: np.ndarray  # (P,) root of the seed-mean position mean square, nominal draws (m)
+    startup: np.ndarray | None = None  # (P, 4) seed-mean start-up ratio (startup_ratio)
 
     @property
     def feasible(self) -> np.ndarray:
@@ -96,9 +101,17 @@ def assess(metrics, base, nominal, stressed, obj, window: int = 0) -> Assessment
         w = np.log(np.maximum(worst, _TINY)) - np.log(obj.max_seed_ratio)
     g, w = np.where(cons & has_nominal, g, -np.inf), np.where(cons, w, -np.inf)
     violation = np.maximum(g, 0).sum(1) + np.maximum(w, 0).sum(1) + dv.sum(1)
+    startup = None
+    if obj.startup_ratio is not None and has_nominal:  # window 1: the start-up (problem.py)
+        c1 = np.asarray(metrics["chattering"], np.float64)[:, nominal, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            startup = c1.mean(1) / np.asarray(base["chattering"], np.float64)[nominal, 1].mean(0)
+            gs = np.log(np.where(np.isfinite(startup), startup, np.inf))
+        gs = np.where(cons, gs - np.log(obj.startup_ratio), -np.inf)
+        violation = violation + np.maximum(gs, 0).sum(1)
     violation = np.where(np.isfinite(violation), violation, 1e30)
     rms = np.sqrt(ms[:, nominal].mean(1)) if has_nominal else np.full(len(ms), np.nan)
-    return Assessment(f, ratio, worst, dv.sum(1), violation, rms)
+    return Assessment(f, ratio, worst, dv.sum(1), violation, rms, startup)
 
 
 def ratio_bound(metrics, base, nominal, z: float, window: int = 0) -> np.ndarray:

@@ -28,7 +28,7 @@ from jaxquad.jobs.chunks import map_chunks
 from jaxquad.plant.family import DisturbanceFamily
 from jaxquad.sim import evaluate_pairs
 from jaxquad.sim.closed_loop import SimConfig
-from jaxquad.tune.config import STRESS_SCALED, TuneConfig, mission_config
+from jaxquad.tune.config import STARTUP_FROM, STRESS_SCALED, TuneConfig, mission_config
 from jaxquad.tune.objective import lagrangian
 from jaxquad.tune.params import GainSpace, gain_space
 
@@ -68,17 +68,23 @@ class Problem(NamedTuple):
         return self.space.to_log(self.params.gains)
 
     def sim(self, section: str, remat: bool = False, lanes: int = 0) -> SimConfig:
-        """The section's rollout: its window, then the test's start-up window if it has one
-        (``heldout.startup``). ``remat``: checkpointed for reverse mode over ``lanes`` draws,
-        every step, and also in blocks of ``gradient.remat_block`` steps (default: none
-        while ``lanes x steps <= PER_STEP_LANE_STEPS``, else ~sqrt(steps))."""
+        """The section's rollout: its window, then a start-up window: the test's if it has
+        one (``heldout.startup``), training's and validation's with
+        ``objective.startup_ratio``. ``remat``: checkpointed for reverse mode over ``lanes``
+        draws, every step, and also in blocks of ``gradient.remat_block`` steps (default:
+        none while ``lanes x steps <= PER_STEP_LANE_STEPS``, else ~sqrt(steps))."""
         s = getattr(self.cfg, section)
         dt = self.cfg.train.dt
         n = int(round(s.duration / dt))
         block = self.cfg.gradient.remat_block
         if block is None:
             block = 0 if lanes * n <= PER_STEP_LANE_STEPS else max(1, int(math.sqrt(n)))
-        startup = s.startup_window() if section == "heldout" else None  # (heldout.py)
+        if section == "heldout":  # reported (heldout.py)
+            startup = s.startup_window()
+        elif self.cfg.objective.startup_ratio is not None:  # constrained (objective.assess)
+            startup = (STARTUP_FROM, s.window[0])
+        else:
+            startup = None
         return SimConfig(
             dt=dt,
             duration=s.duration,

@@ -142,6 +142,8 @@ def failures(cfg, a: Assessment, k: int) -> str:
         w = a.worst[k, j]
         if not w <= o.max_seed_ratio:
             out.append(f"u{j + 1} stressed seed ratio {w:.3g} > {o.max_seed_ratio:g}")
+        if a.startup is not None and not a.startup[k, j] <= o.startup_ratio:
+            out.append(f"u{j + 1} start-up ratio {a.startup[k, j]:.3g} > {o.startup_ratio:g}")
     if a.diverged[k]:
         out.append(f"{int(a.diverged[k])} diverged")
     return "; ".join(out)
