@@ -138,8 +138,10 @@ def run(args) -> int:
         if "startup" in s:
             su = s["startup"]
             w, rms = su["window"], su["position_rms"]
+            lim = cfg.objective.startup_ratio
+            how = "reported, not constrained" if lim is None else f"tuned within {lim:g}x"
             print(
-                f"  start-up {w[0]:g}-{w[1]:g} s (reported, not constrained): position RMS "
+                f"  start-up {w[0]:g}-{w[1]:g} s ({how}): position RMS "
                 f"{1e3 * rms['tuned']:.2f} mm (Table 2 {1e3 * rms['table2']:.2f}), "
                 "chattering ratio "
                 + " ".join(f"{k}={v:.2f}" for k, v in su["chattering_ratio"].items())
