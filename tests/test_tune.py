@@ -1033,30 +1033,24 @@ def test_heldout_summary_recomputed_from_the_per_seed_file(smoke_run):
         )
         lo, hi = np.quantile(boots, [0.025, 0.975])
         assert sec["tracking_improvement_ci"] == pytest.approx([lo, hi], rel=1e-12)
-        for j in range(1, 5):
-            c = {k: [float(r[f"chattering_u{j}"]) for r in v] for k, v in get.items()}
-            assert sec["chattering_ratio"][f"u{j}"] == pytest.approx(
-                sum(c["tuned"]) / sum(c["table2"]), rel=1e-12
-            )
-            per = sorted(a / b for a, b in zip(c["tuned"], c["table2"], strict=True))
-            assert sec["chattering_ratio_per_seed"][f"u{j}"]["max"] == pytest.approx(per[-1])
-            assert sec["chattering_ratio_per_seed"][f"u{j}"]["seeds_above_1"] == sum(
-                p > 1 for p in per
-            )
+        # the window's chattering, then the start-up window's from its own columns
+        for pre, part in (("", sec), ("startup_", sec["startup"])):
+            for j in range(1, 5):
+                c = {k: [float(r[f"{pre}chattering_u{j}"]) for r in v] for k, v in get.items()}
+                assert part["chattering_ratio"][f"u{j}"] == pytest.approx(
+                    sum(c["tuned"]) / sum(c["table2"]), rel=1e-12
+                )
+                per = sorted(a / b for a, b in zip(c["tuned"], c["table2"], strict=True))
+                summary = part["chattering_ratio_per_seed"][f"u{j}"]
+                assert summary["max"] == pytest.approx(per[-1])
+                assert summary["seeds_above_1"] == sum(p > 1 for p in per)
         for name in ("tuned", "table2"):
             assert sec["diverged"][name] == sum(int(r["diverged"]) for r in get[name])
-        st = sec["startup"]  # the start-up window's, from its own columns
-        assert st["window"] == cfg["heldout"]["startup"]
+        assert sec["startup"]["window"] == cfg["heldout"]["startup"]
         for name in ("tuned", "table2"):
             e0 = [sum(float(r[f"startup_ms_{a}"]) for a in "zxy") for r in get[name]]
-            assert st["position_rms"][name] == pytest.approx((sum(e0) / n) ** 0.5, rel=1e-12)
-        for j in range(1, 5):
-            c = {k: [float(r[f"startup_chattering_u{j}"]) for r in v] for k, v in get.items()}
-            assert st["chattering_ratio"][f"u{j}"] == pytest.approx(
-                sum(c["tuned"]) / sum(c["table2"]), rel=1e-12
-            )
-            per = sorted(a / b for a, b in zip(c["tuned"], c["table2"], strict=True))
-            assert st["chattering_ratio_per_seed"][f"u{j}"]["max"] == pytest.approx(per[-1])
+            rms = sec["startup"]["position_rms"][name]
+            assert rms == pytest.approx((sum(e0) / n) ** 0.5, rel=1e-12)
 
 
 # --- the closed-loop gradient ------------------------------------------------------------
