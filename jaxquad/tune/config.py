@@ -86,7 +86,7 @@ class Objective(_M):
     max_seed_ratio: Annotated[float, Field(gt=1)] = 3.0  # per stressed seed, index / base's
     # off (None) by default: a limit on the seed-mean chattering index of the constrained
     # inputs over the start-up, 0.5 s to the window's start (STARTUP_FROM), over the base's
-    # on the same nominal draws; CMA-ES and random search (docs/tuning.md, "The start-up")
+    # on the same nominal draws; CMA-ES and random search (docs/tuning.md, "The start-up, ...")
     startup_ratio: Annotated[float, Field(gt=0)] | None = None
 
 
