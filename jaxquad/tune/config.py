@@ -316,6 +316,16 @@ class TuneConfig(_M):
             if a1 + k1 > a2:
                 raise _Field(n2, f"seed range overlaps {n1.split('.')[0]}'s [{a1}, {a1 + k1})")
 
+    def startup_window(self, section: str) -> tuple[float, float] | None:
+        """A section's start-up window, the rollout's second: the test's report
+        (``heldout.startup``); training's and validation's constraint
+        (``objective.startup_ratio``: ``STARTUP_FROM`` to the section's window); else None."""
+        if section == "heldout":
+            return self.heldout.startup_window()
+        if self.objective.startup_ratio is None:
+            return None
+        return (STARTUP_FROM, getattr(self, section).window[0])
+
     def disturbance_family(self) -> DisturbanceFamily:
         return DisturbanceFamily.from_mapping(self.family)
 

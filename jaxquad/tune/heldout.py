@@ -127,10 +127,12 @@ def summarise(cfg, evals: dict) -> dict:
     rng = np.random.default_rng(cfg.seed)
     scales = list(evals)
 
+    window = h.startup_window()
+
     def section(s):
         out = _section(*evals[s], h, rng)
-        if h.startup_window():
-            out["startup"] = _startup(*evals[s], h.startup_window())
+        if window:
+            out["startup"] = _startup(*evals[s], window)
         return out
 
     top = section(scales[0])
@@ -157,12 +159,12 @@ def per_seed_rows(cfg, evals: dict) -> list[list]:
     """Rows of ``heldout_seeds.csv`` (:data:`SEED_COLUMNS`): every test seed, scale and set."""
     h = cfg.heldout
     seeds = h.seed_start + np.arange(h.seeds)
-    rows = []
+    rows, window = [], h.startup_window()
     for s, pair in evals.items():
         for name, d in zip(("tuned", "table2"), pair, strict=True):
             ms, ch = d["ms"][:, 0], d["chattering"][:, 0]
             nan = np.full((len(seeds), 7), np.nan)
-            st = np.c_[d["ms"][:, 1][:, POS], d["chattering"][:, 1]] if h.startup_window() else nan
+            st = np.c_[d["ms"][:, 1][:, POS], d["chattering"][:, 1]] if window else nan
             for k, seed in enumerate(seeds):
                 dv = int(bool(d["diverged"][k]))
                 rows.append([s, int(seed), name, *ms[k, POS], *ch[k], dv, *st[k]])

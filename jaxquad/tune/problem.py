@@ -28,7 +28,7 @@ from jaxquad.jobs.chunks import map_chunks
 from jaxquad.plant.family import DisturbanceFamily
 from jaxquad.sim import evaluate_pairs
 from jaxquad.sim.closed_loop import SimConfig
-from jaxquad.tune.config import STARTUP_FROM, STRESS_SCALED, TuneConfig, mission_config
+from jaxquad.tune.config import STRESS_SCALED, TuneConfig, mission_config
 from jaxquad.tune.objective import lagrangian
 from jaxquad.tune.params import GainSpace, gain_space
 
@@ -79,12 +79,7 @@ class Problem(NamedTuple):
         block = self.cfg.gradient.remat_block
         if block is None:
             block = 0 if lanes * n <= PER_STEP_LANE_STEPS else max(1, int(math.sqrt(n)))
-        if section == "heldout":  # reported (heldout.py)
-            startup = s.startup_window()
-        elif self.cfg.objective.startup_ratio is not None:  # constrained (objective.assess)
-            startup = (STARTUP_FROM, s.window[0])
-        else:
-            startup = None
+        startup = self.cfg.startup_window(section)  # heldout.py reports it, assess limits it
         return SimConfig(
             dt=dt,
             duration=s.duration,
